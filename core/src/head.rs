@@ -1,0 +1,238 @@
+//! The head's forward pass, from weights borrowed in place.
+//!
+//! The published shape: `LayerNorm -> Linear -> ReLU -> N x (x + ReLU(Linear(LayerNorm(x))))`
+//! for the trunk, then a translation branch `Linear -> ReLU -> Linear`, a rotation branch of the
+//! same form and a gripper `Linear`. Weights are `[out, in]` row-major f32, read straight from the
+//! payload slice; activations live in a caller-provided scratch slice. Nothing is allocated or
+//! copied, so the pass can run in a control loop, one slot per call if the budget asks for it.
+//!
+//! ```
+//! use actionmap_core::{Head, HeadSpec, LogitsMut};
+//! let spec = HeadSpec::example()?;
+//! let params = vec![0.01f32; spec.param_count()?];
+//! let head = Head::new(spec, &params)?;
+//! let s = head.spec();
+//! let features = vec![0.5f32; s.feature_len()];
+//! let mut scratch = vec![0.0; s.scratch_len()];
+//! let (mut t, mut g) = (vec![0.0; s.chunk() * s.trans_bins()], vec![0.0; s.chunk()]);
+//! head.forward(&features, &mut scratch, LogitsMut { trans: &mut t, rot: &mut [], grip: &mut g })?;
+//! assert!(t.iter().all(|v| v.is_finite()));
+//! # Ok::<(), actionmap_core::Error>(())
+//! ```
+
+use crate::error::{Error, Result, What};
+use crate::math;
+use crate::spec::{HeadSpec, InputMode, Kind, Param, TensorSpec, LAYER_NORM_EPS, MAX_TENSORS};
+
+/// Output buffers of a forward pass: `[T, bins]` row-major per branch.
+#[derive(Debug)]
+pub struct LogitsMut<'o> {
+    /// Translation logits, `T * trans_bins`.
+    pub trans: &'o mut [f32],
+    /// Rotation logits, `T * rot_bins` (empty without rotation).
+    pub rot: &'o mut [f32],
+    /// Gripper logits, `T * grip_bins` (empty without gripper).
+    pub grip: &'o mut [f32],
+}
+
+/// A head: its spec and its parameters, borrowed.
+#[derive(Debug, Clone)]
+pub struct Head<'a> {
+    spec: HeadSpec,
+    params: &'a [f32],
+    tensors: heapless::Vec<TensorSpec, MAX_TENSORS>,
+}
+
+fn need(what: What, expected: usize, actual: usize) -> Result<()> {
+    if expected == actual {
+        Ok(())
+    } else {
+        Err(Error::Length {
+            what,
+            expected,
+            actual,
+        })
+    }
+}
+
+/// `y = W x + b`, optionally ReLU'd; `W` is `[y.len(), x.len()]`.
+fn linear(w: &[f32], b: &[f32], x: &[f32], y: &mut [f32], relu: bool) {
+    for ((yo, row), &bo) in y.iter_mut().zip(w.chunks_exact(x.len().max(1))).zip(b) {
+        let v = math::dot(row, x) + bo;
+        *yo = if relu && v < 0.0 { 0.0 } else { v };
+    }
+}
+
+/// LayerNorm of `x` in place with affine `g`, `b` (biased variance, as PyTorch).
+fn layer_norm(x: &mut [f32], g: &[f32], b: &[f32]) {
+    let n = x.len().max(1) as f32;
+    let mean = math::sum(x) / n;
+    let var = x.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
+    let inv = 1.0 / libm::sqrtf(var + LAYER_NORM_EPS);
+    for ((xi, &gi), &bi) in x.iter_mut().zip(g).zip(b) {
+        *xi = (*xi - mean) * inv * gi + bi;
+    }
+}
+
+/// Copies `src` into `dst` element by element (lengths are checked by the caller).
+fn copy(dst: &mut [f32], src: &[f32]) {
+    for (d, &s) in dst.iter_mut().zip(src) {
+        *d = s;
+    }
+}
+
+impl<'a> Head<'a> {
+    /// A head over `params`, which must hold exactly `spec.param_count()` values.
+    pub fn new(spec: HeadSpec, params: &'a [f32]) -> Result<Self> {
+        spec.validate()?;
+        let tensors = spec.tensors()?;
+        need(What::Payload, spec.param_count()?, params.len())?;
+        Ok(Head {
+            spec,
+            params,
+            tensors,
+        })
+    }
+
+    /// Parses a weights file in place (see [`crate::format`]).
+    pub fn from_bytes(bytes: &'a [u8]) -> Result<Self> {
+        let file = crate::format::parse(bytes)?;
+        Head::new(file.spec, file.params)
+    }
+
+    /// The head's spec.
+    pub fn spec(&self) -> &HeadSpec {
+        &self.spec
+    }
+
+    /// All parameters, in payload order.
+    pub fn params(&self) -> &'a [f32] {
+        self.params
+    }
+
+    /// The parameters of one tensor (empty if the head has no such tensor).
+    pub fn tensor(&self, param: Param, kind: Kind) -> &'a [f32] {
+        self.tensors
+            .iter()
+            .find(|t| t.param == param && t.kind == kind)
+            .and_then(|t| self.params.get(t.offset..t.offset + t.len()))
+            .unwrap_or(&[])
+    }
+
+    fn linear(&self, p: Param, x: &[f32], y: &mut [f32], relu: bool) {
+        linear(
+            self.tensor(p, Kind::Weight),
+            self.tensor(p, Kind::Bias),
+            x,
+            y,
+            relu,
+        );
+    }
+
+    /// Runs all `T` slots: `features` is `[T, H]` (per slot) or `[H]` (per observation).
+    pub fn forward(&self, features: &[f32], scratch: &mut [f32], out: LogitsMut<'_>) -> Result<()> {
+        let s = &self.spec;
+        need(What::Features, s.feature_len(), features.len())?;
+        need(
+            What::Translation,
+            s.chunk() * s.trans_bins(),
+            out.trans.len(),
+        )?;
+        need(What::Rotation, s.chunk() * s.rot_bins(), out.rot.len())?;
+        need(What::Gripper, s.chunk() * s.grip_bins(), out.grip.len())?;
+        math::check_finite(features, What::Features)?;
+        for t in 0..s.chunk() {
+            let (nt, nr, ng) = (s.trans_bins(), s.rot_bins(), s.grip_bins());
+            let slot = LogitsMut {
+                trans: out.trans.get_mut(t * nt..(t + 1) * nt).unwrap_or(&mut []),
+                rot: out.rot.get_mut(t * nr..(t + 1) * nr).unwrap_or(&mut []),
+                grip: out.grip.get_mut(t * ng..(t + 1) * ng).unwrap_or(&mut []),
+            };
+            self.forward_slot(t, features, scratch, slot)?;
+        }
+        Ok(())
+    }
+
+    /// Runs slot `t` only, writing `[bins]` per branch; lets a controller spread a chunk's
+    /// work over several ticks.
+    pub fn forward_slot(
+        &self,
+        t: usize,
+        features: &[f32],
+        scratch: &mut [f32],
+        out: LogitsMut<'_>,
+    ) -> Result<()> {
+        let s = &self.spec;
+        need(What::Features, s.feature_len(), features.len())?;
+        need(What::Scratch, s.scratch_len(), scratch.len())?;
+        need(What::Translation, s.trans_bins(), out.trans.len())?;
+        need(What::Rotation, s.rot_bins(), out.rot.len())?;
+        need(What::Gripper, s.grip_bins(), out.grip.len())?;
+        if t >= s.chunk() {
+            return Err(Error::Length {
+                what: What::Features,
+                expected: s.chunk(),
+                actual: t + 1,
+            });
+        }
+        let (h, d) = (s.in_dim as usize, s.hidden as usize);
+        let short = Error::Length {
+            what: What::Scratch,
+            expected: s.scratch_len(),
+            actual: scratch.len(),
+        };
+        let (x, rest) = scratch.split_at_mut_checked(h).ok_or(short)?;
+        let (act, rest) = rest.split_at_mut_checked(d).ok_or(short)?;
+        let (tmp, branch) = rest.split_at_mut_checked(d).ok_or(short)?;
+
+        match s.input {
+            InputMode::PerSlot => {
+                copy(x, features.get(t * h..(t + 1) * h).unwrap_or(&[]));
+            }
+            InputMode::PerObservation => {
+                let e = self
+                    .tensor(Param::SlotEmbed, Kind::Weight)
+                    .get(t * h..(t + 1) * h)
+                    .unwrap_or(&[]);
+                for ((xi, &fi), &ei) in x.iter_mut().zip(features).zip(e) {
+                    *xi = fi + ei;
+                }
+            }
+        }
+        layer_norm(
+            x,
+            self.tensor(Param::InNorm, Kind::Weight),
+            self.tensor(Param::InNorm, Kind::Bias),
+        );
+        self.linear(Param::InProj, x, act, true);
+        for b in 0..s.blocks {
+            copy(tmp, act);
+            layer_norm(
+                tmp,
+                self.tensor(Param::BlockNorm(b), Kind::Weight),
+                self.tensor(Param::BlockNorm(b), Kind::Bias),
+            );
+            let (w, bias) = (
+                self.tensor(Param::BlockLinear(b), Kind::Weight),
+                self.tensor(Param::BlockLinear(b), Kind::Bias),
+            );
+            for ((a, row), &bo) in act.iter_mut().zip(w.chunks_exact(d)).zip(bias) {
+                let v = math::dot(row, tmp) + bo;
+                *a += if v > 0.0 { v } else { 0.0 };
+            }
+        }
+        let th = s.trans_hidden as usize;
+        let hid = branch.get_mut(..th).unwrap_or(&mut []);
+        self.linear(Param::TransHidden, act, hid, true);
+        self.linear(Param::TransOut, hid, out.trans, false);
+        if s.rot_grid.is_some() {
+            let hid = branch.get_mut(..s.rot_hidden as usize).unwrap_or(&mut []);
+            self.linear(Param::RotHidden, act, hid, true);
+            self.linear(Param::RotOut, hid, out.rot, false);
+        }
+        if s.grip_bins > 0 {
+            self.linear(Param::Grip, act, out.grip, false);
+        }
+        Ok(())
+    }
+}

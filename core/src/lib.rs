@@ -1,0 +1,29 @@
+#![doc = include_str!("../../README.md")]
+#![no_std]
+#![forbid(unsafe_code)]
+#![deny(missing_docs)]
+
+pub mod decode;
+pub mod error;
+pub mod format;
+pub mod grid;
+pub mod gripper;
+pub mod head;
+pub mod layout;
+pub mod loss;
+pub mod math;
+pub mod norm;
+pub mod spec;
+pub mod target;
+pub mod topk;
+
+pub use decode::{Confidence, Decoder, ABLATION};
+pub use error::{Error, Result};
+pub use grid::{Axis, FixedGrid, Grid3, Heatmap};
+pub use gripper::{Gripper, GripperMap};
+pub use head::{Head, LogitsMut};
+pub use layout::ActionLayout;
+pub use norm::AxisNorm;
+pub use spec::{Action, HeadSpec, InputMode, SlotTarget};
+pub use target::Blob;
+pub use topk::TopK;

@@ -1,0 +1,77 @@
+//! The soft cross-entropy of eq. (2), its gradient, and the gripper's BCE.
+//!
+//! For one chunk slot and one branch, `CE(z, q) = logsumexp(z) - sum_b q(b) z(b)` and
+//! `dCE/dz = softmax(z) - q`. Both are formed from the separable [`Blob`] without a dense target;
+//! the trainer calls exactly these functions.
+//!
+//! ```
+//! use actionmap_core::{Axis, Grid3, Blob, loss};
+//! let grid = Grid3::cube(Axis::new(-1.0, 1.0, 4)?, [4, 4, 4])?;
+//! let q = Blob::new(&grid, [0.1, 0.2, -0.3], 0.2)?;
+//! let mut z = [0.0f32; 64];
+//! q.fill(&mut z)?;
+//! z.iter_mut().for_each(|v| *v = v.ln());
+//! // At z = log q the loss equals the target's entropy, its minimum.
+//! assert!((loss::soft_cross_entropy(&z, &q)? - q.entropy()).abs() < 1e-5);
+//! # Ok::<(), actionmap_core::Error>(())
+//! ```
+
+use crate::error::{Result, What};
+use crate::math::{self, Exp};
+use crate::target::Blob;
+
+/// Soft cross-entropy of logits `z` against the target `q`.
+pub fn soft_cross_entropy(z: &[f32], q: &Blob) -> Result<f32> {
+    math::check_finite(z, What::Logits)?;
+    let qz = q.dot(z)?;
+    Ok(math::log_sum_exp(z, Exp::Exact) - qz)
+}
+
+/// Soft cross-entropy of `z` against `q`; overwrites `z` with `scale * (softmax(z) - q)`, the
+/// gradient of `scale * CE` (use `scale = 1 / (batch * slots)` for the published mean).
+pub fn soft_cross_entropy_grad(z: &mut [f32], q: &Blob, scale: f32) -> Result<f32> {
+    math::check_finite(z, What::Logits)?;
+    let qz = q.dot(z)?;
+    let lse = math::log_sum_exp(z, Exp::Exact);
+    q.for_each(|i, qi| {
+        if let Some(v) = z.get_mut(i) {
+            *v = scale * (libm::expf(*v - lse) - qi);
+        }
+    });
+    Ok(lse - qz)
+}
+
+/// Cross-entropy of two-or-more-bin logits against a one-hot label; overwrites `z` with
+/// `scale * (softmax(z) - onehot)`.
+pub fn one_hot_cross_entropy_grad(z: &mut [f32], label: usize, scale: f32) -> Result<f32> {
+    math::check_finite(z, What::Gripper)?;
+    let lse = math::log_sum_exp(z, Exp::Exact);
+    let zl = z.get(label).copied().unwrap_or(0.0);
+    for (i, v) in z.iter_mut().enumerate() {
+        let hot = if i == label { 1.0 } else { 0.0 };
+        *v = scale * (libm::expf(*v - lse) - hot);
+    }
+    Ok(lse - zl)
+}
+
+/// Binary cross-entropy with logits for label `y` (the gripper: `y = gt > 0`), stable form
+/// `max(z, 0) - z y + ln(1 + e^-|z|)`.
+pub fn bce_with_logits(z: f32, y: bool) -> f32 {
+    let yf = if y { 1.0 } else { 0.0 };
+    z.max(0.0) - z * yf + libm::log1pf(libm::expf(-libm::fabsf(z)))
+}
+
+/// Gradient of [`bce_with_logits`] with respect to `z`: `sigmoid(z) - y`.
+pub fn bce_with_logits_grad(z: f32, y: bool) -> f32 {
+    math::sigmoid(z) - if y { 1.0 } else { 0.0 }
+}
+
+/// Mean absolute error, the L1 regression baseline's loss, for one normalized action.
+pub fn l1(pred: &[f32], target: &[f32]) -> f32 {
+    let n = pred.len().min(target.len()).max(1);
+    pred.iter()
+        .zip(target)
+        .map(|(p, t)| libm::fabsf(p - t))
+        .sum::<f32>()
+        / n as f32
+}

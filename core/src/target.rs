@@ -1,0 +1,178 @@
+//! The Gaussian-blob target of the paper's eq. (1), computed separably.
+//!
+//! `q(b) = softmax_b(-||b - a||^2 / (2 sigma^2))` over all voxels. The squared distance is a sum
+//! over axes, so `q` is the outer product of three normalized 1-D blobs: the target costs
+//! `nx + ny + nz` exponentials, never one per voxel, and is never materialized unless asked. On a
+//! periodic axis the distance wraps (`min(|d|, P - |d|)`).
+//!
+//! ```
+//! use actionmap_core::{Axis, Grid3, Blob};
+//! let grid = Grid3::cube(Axis::new(-1.0, 1.0, 5)?, [5, 5, 3])?;
+//! let q = Blob::new(&grid, [0.5, -0.5, 0.0], 0.1)?;
+//! let mut dense = [0.0f32; 75];
+//! q.fill(&mut dense)?;
+//! assert!((dense.iter().sum::<f32>() - 1.0).abs() < 1e-6);
+//! let peak = grid.nearest([0.5, -0.5, 0.0]);
+//! assert!(dense[peak] > 0.99);
+//! # Ok::<(), actionmap_core::Error>(())
+//! ```
+
+use crate::error::{Error, Result, What};
+use crate::grid::{Axis, Grid3, MAX_AXIS_BINS};
+use crate::math;
+
+/// A separable Gaussian-blob target over a [`Grid3`].
+#[derive(Debug, Clone)]
+pub struct Blob {
+    weights: [[f32; MAX_AXIS_BINS]; 3],
+    shape: [usize; 3],
+}
+
+/// One normalized 1-D blob on `axis` centered at `center`, written into `out[..axis.len()]`.
+fn blob_1d(axis: &Axis, center: f32, sigma: f32, out: &mut [f32; MAX_AXIS_BINS]) {
+    let n = axis.len();
+    let inv = -0.5 / (sigma * sigma);
+    let mut dmin = f32::INFINITY;
+    for (i, w) in out.iter_mut().take(n).enumerate() {
+        let d = axis.distance(axis.center(i), center);
+        *w = d * d;
+        dmin = dmin.min(*w);
+    }
+    // Subtracting the smallest squared distance keeps the largest weight at exp(0) = 1.
+    let mut total = 0.0;
+    for w in out.iter_mut().take(n) {
+        *w = libm::expf(inv * (*w - dmin));
+        total += *w;
+    }
+    for w in out.iter_mut().take(n) {
+        *w /= total;
+    }
+}
+
+impl Blob {
+    /// The target for a ground-truth point `a` (normalized units) with width `sigma`.
+    pub fn new(grid: &Grid3, a: [f32; 3], sigma: f32) -> Result<Self> {
+        if !(sigma.is_finite() && sigma > 0.0) {
+            return Err(Error::InvalidParameter {
+                name: "sigma",
+                value: sigma,
+            });
+        }
+        if let Some(index) = a.iter().position(|x| !x.is_finite()) {
+            return Err(Error::NonFinite {
+                what: What::Action,
+                index,
+            });
+        }
+        let mut weights = [[0.0; MAX_AXIS_BINS]; 3];
+        for ((axis, w), &c) in grid.axes().iter().zip(weights.iter_mut()).zip(a.iter()) {
+            blob_1d(axis, c, sigma, w);
+        }
+        Ok(Blob {
+            weights,
+            shape: grid.shape(),
+        })
+    }
+
+    /// The normalized 1-D factor of axis `axis` (0, 1 or 2).
+    pub fn factor(&self, axis: usize) -> &[f32] {
+        match (self.weights.get(axis), self.shape.get(axis)) {
+            (Some(w), Some(&n)) => w.get(..n).unwrap_or(&[]),
+            _ => &[],
+        }
+    }
+
+    /// Number of voxels of the grid the target was built for.
+    pub fn bins(&self) -> usize {
+        self.shape.iter().product()
+    }
+
+    /// Calls `f(flat, q)` for every voxel in row-major order.
+    pub fn for_each(&self, mut f: impl FnMut(usize, f32)) {
+        let (fx, fy, fz) = (self.factor(0), self.factor(1), self.factor(2));
+        let mut flat = 0;
+        for &gx in fx {
+            for &gy in fy {
+                let gxy = gx * gy;
+                for &gz in fz {
+                    f(flat, gxy * gz);
+                    flat += 1;
+                }
+            }
+        }
+    }
+
+    /// Target mass of one voxel, 0 out of range.
+    pub fn prob(&self, flat: usize) -> f32 {
+        let [_, ny, nz] = self.shape;
+        let (ix, iy, iz) = (
+            flat / (ny * nz).max(1),
+            (flat / nz.max(1)) % ny.max(1),
+            flat % nz.max(1),
+        );
+        match (
+            self.factor(0).get(ix),
+            self.factor(1).get(iy),
+            self.factor(2).get(iz),
+        ) {
+            (Some(x), Some(y), Some(z)) if flat < self.bins() => x * y * z,
+            _ => 0.0,
+        }
+    }
+
+    /// Writes the dense target into `out` (length = number of voxels).
+    pub fn fill(&self, out: &mut [f32]) -> Result<()> {
+        self.check_len(out.len())?;
+        for (row, gxy) in out.chunks_exact_mut(self.shape[2].max(1)).zip(self.pairs()) {
+            for (o, &gz) in row.iter_mut().zip(self.factor(2)) {
+                *o = gxy * gz;
+            }
+        }
+        Ok(())
+    }
+
+    /// `sum_b q(b) z(b)` for logits `z`, without materializing `q`.
+    pub fn dot(&self, z: &[f32]) -> Result<f32> {
+        self.check_len(z.len())?;
+        let fz = self.factor(2);
+        let mut total = 0.0;
+        for (row, gxy) in z.chunks_exact(self.shape[2].max(1)).zip(self.pairs()) {
+            total += gxy * math::dot(row, fz);
+        }
+        Ok(total)
+    }
+
+    /// Entropy of the target in nats: the sum of its three factors' entropies.
+    pub fn entropy(&self) -> f32 {
+        (0..3)
+            .map(|a| {
+                self.factor(a)
+                    .iter()
+                    .filter(|&&p| p > 0.0)
+                    .map(|&p| -p * libm::logf(p))
+                    .sum::<f32>()
+            })
+            .sum()
+    }
+
+    /// `gx * gy` for every `(ix, iy)` in row-major order.
+    fn pairs(&self) -> impl Iterator<Item = f32> + '_ {
+        let fy = self.factor(1);
+        self.factor(0)
+            .iter()
+            .flat_map(move |&gx| fy.iter().map(move |&gy| gx * gy))
+    }
+
+    fn check_len(&self, actual: usize) -> Result<()> {
+        let expected = self.bins();
+        if actual == expected {
+            Ok(())
+        } else {
+            Err(Error::Length {
+                what: What::Target,
+                expected,
+                actual,
+            })
+        }
+    }
+}
