@@ -1,1 +1,103 @@
-fn main() {}
+//! Decode benchmark at the LIBERO grid (48x48x24 translation, 24^3 rotation, one gripper logit).
+//!
+//! Groups (Criterion writes `target/criterion/GROUP/CASE/new/estimates.json`):
+//! - `decode_action/CASE`: one 7-D action with `HeadSpec::decode_action` and the default
+//!   decoder `topk:10:1.0`, for the orderings `random`, `ascending`, `descending`, `equal`;
+//! - `decode_chunk8/CASE`: the whole 8-slot chunk, same orderings;
+//! - `softargmax/exact` and `softargmax/fast`: full-grid `softargmax:1.0` on one random
+//!   translation heatmap with `libm::expf` and `math::exp_fast`.
+//!
+//! The logits come from `common/logits.rs`, shared with `examples/bench_logits.rs`, which writes
+//! them for the numpy comparison. Run everything with `bash bench/decode.sh`.
+
+use std::hint::black_box;
+use std::time::Duration;
+
+use actionmap_core::{Decoder, HeadSpec, TopK};
+use criterion::{criterion_group, criterion_main, Criterion};
+
+#[allow(dead_code)]
+mod common {
+    #[path = "logits.rs"]
+    pub mod logits;
+}
+
+use common::logits::{self, Case, Ordering, CHUNK};
+
+fn spec() -> HeadSpec {
+    logits::libero_spec().unwrap_or_else(|e| {
+        eprintln!("benchmark head spec: {e}");
+        std::process::exit(2)
+    })
+}
+
+fn decode_chunk(
+    spec: &HeadSpec,
+    case: &Case,
+    slots: usize,
+    scratch: &mut TopK,
+) -> actionmap_core::Result<f32> {
+    let mut acc = 0.0;
+    for s in 0..slots {
+        let (t, r, g) = case.slot(s);
+        let a = spec.decode_action(&spec.decoder, t, r, g, scratch)?;
+        acc += a.as_slice().iter().sum::<f32>();
+    }
+    Ok(acc)
+}
+
+fn bench_actions(c: &mut Criterion) {
+    let spec = spec();
+    let mut scratch: TopK = TopK::new();
+    let cases: Vec<Case> = Ordering::ALL.iter().map(|&o| Case::new(o)).collect();
+    for case in &cases {
+        if let Err(e) = decode_chunk(&spec, case, CHUNK, &mut scratch) {
+            eprintln!("decoding the benchmark logits failed: {e}");
+            std::process::exit(2);
+        }
+    }
+    for (group, slots) in [("decode_action", 1), ("decode_chunk8", CHUNK)] {
+        let mut g = c.benchmark_group(group);
+        for (case, ordering) in cases.iter().zip(Ordering::ALL) {
+            g.bench_function(ordering.name(), |b| {
+                b.iter(|| {
+                    decode_chunk(
+                        black_box(&spec),
+                        black_box(case),
+                        slots,
+                        black_box(&mut scratch),
+                    )
+                })
+            });
+        }
+        g.finish();
+    }
+}
+
+fn bench_fast_exp(c: &mut Criterion) {
+    let spec = spec();
+    let mut scratch: TopK = TopK::new();
+    let case = Case::new(Ordering::Random);
+    let (z, _, _) = case.slot(0);
+    let mut g = c.benchmark_group("softargmax");
+    for (name, d) in [("exact", "softargmax:1.0"), ("fast", "softargmax:1.0:fast")] {
+        let Ok(d) = d.parse::<Decoder>() else {
+            eprintln!("bad decoder {d}");
+            std::process::exit(2)
+        };
+        g.bench_function(name, |b| {
+            b.iter(|| d.decode(black_box(&spec.trans_grid), black_box(z), &mut scratch))
+        });
+    }
+    g.finish();
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default()
+        .warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(2))
+        .sample_size(60);
+    targets = bench_actions, bench_fast_exp
+}
+criterion_main!(benches);

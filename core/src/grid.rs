@@ -32,9 +32,14 @@ pub struct Axis {
 }
 
 impl Axis {
-    /// A non-periodic axis; `lo < hi`, both finite, `1 <= n <= MAX_AXIS_BINS`.
+    /// A non-periodic axis; `lo < hi`, both finite and `hi - lo` finite too,
+    /// `1 <= n <= MAX_AXIS_BINS`.
     pub fn new(lo: f32, hi: f32, n: usize) -> Result<Self> {
-        let ok = lo.is_finite() && hi.is_finite() && lo < hi && (1..=MAX_AXIS_BINS).contains(&n);
+        let ok = lo.is_finite()
+            && hi.is_finite()
+            && lo < hi
+            && (hi - lo).is_finite()
+            && (1..=MAX_AXIS_BINS).contains(&n);
         match u16::try_from(n) {
             Ok(n16) if ok => Ok(Axis {
                 lo,
@@ -131,12 +136,14 @@ impl Axis {
 
     /// Angle in `[-pi, pi]` of a point of a periodic axis (`lo` maps to `-pi`).
     pub fn angle(&self, u: f32) -> f32 {
-        core::f32::consts::TAU * (u - self.lo) / self.period() - core::f32::consts::PI
+        // Divided first: `TAU * (u - lo)` overflows for periods beyond f32::MAX / TAU.
+        core::f32::consts::TAU * ((u - self.lo) / self.period()) - core::f32::consts::PI
     }
 
     /// Point of the axis for an angle in `[-pi, pi]`; inverse of [`Axis::angle`].
     pub fn from_angle(&self, theta: f32) -> f32 {
-        self.lo + self.period() * (theta + core::f32::consts::PI) / core::f32::consts::TAU
+        // Divided first, as in `angle`.
+        self.lo + self.period() * ((theta + core::f32::consts::PI) / core::f32::consts::TAU)
     }
 
     /// Clamps a value into `[lo, hi]` (a periodic axis wraps it instead).

@@ -22,7 +22,8 @@
 
 use crate::error::{Error, Result, What};
 use crate::math;
-use crate::spec::{HeadSpec, InputMode, Kind, Param, TensorSpec, LAYER_NORM_EPS, MAX_TENSORS};
+use crate::nn;
+use crate::spec::{HeadKind, HeadSpec, InputMode, Kind, Param, TensorSpec, MAX_TENSORS};
 
 /// Output buffers of a forward pass: `[T, bins]` row-major per branch.
 #[derive(Debug)]
@@ -52,25 +53,6 @@ fn need(what: What, expected: usize, actual: usize) -> Result<()> {
             expected,
             actual,
         })
-    }
-}
-
-/// `y = W x + b`, optionally ReLU'd; `W` is `[y.len(), x.len()]`.
-fn linear(w: &[f32], b: &[f32], x: &[f32], y: &mut [f32], relu: bool) {
-    for ((yo, row), &bo) in y.iter_mut().zip(w.chunks_exact(x.len().max(1))).zip(b) {
-        let v = math::dot(row, x) + bo;
-        *yo = if relu && v < 0.0 { 0.0 } else { v };
-    }
-}
-
-/// LayerNorm of `x` in place with affine `g`, `b` (biased variance, as PyTorch).
-fn layer_norm(x: &mut [f32], g: &[f32], b: &[f32]) {
-    let n = x.len().max(1) as f32;
-    let mean = math::sum(x) / n;
-    let var = x.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
-    let inv = 1.0 / libm::sqrtf(var + LAYER_NORM_EPS);
-    for ((xi, &gi), &bi) in x.iter_mut().zip(g).zip(b) {
-        *xi = (*xi - mean) * inv * gi + bi;
     }
 }
 
@@ -120,7 +102,7 @@ impl<'a> Head<'a> {
     }
 
     fn linear(&self, p: Param, x: &[f32], y: &mut [f32], relu: bool) {
-        linear(
+        nn::linear(
             self.tensor(p, Kind::Weight),
             self.tensor(p, Kind::Bias),
             x,
@@ -129,7 +111,12 @@ impl<'a> Head<'a> {
         );
     }
 
-    /// Runs all `T` slots: `features` is `[T, H]` (per slot) or `[H]` (per observation).
+    fn layer_norm(&self, p: Param, x: &mut [f32]) {
+        nn::layer_norm(x, self.tensor(p, Kind::Weight), self.tensor(p, Kind::Bias));
+    }
+
+    /// Runs all `T` slots of a heatmap head: `features` is `[T, H]` (per slot) or `[H]` (per
+    /// observation).
     pub fn forward(&self, features: &[f32], scratch: &mut [f32], out: LogitsMut<'_>) -> Result<()> {
         let s = &self.spec;
         need(What::Features, s.feature_len(), features.len())?;
@@ -140,9 +127,8 @@ impl<'a> Head<'a> {
         )?;
         need(What::Rotation, s.chunk() * s.rot_bins(), out.rot.len())?;
         need(What::Gripper, s.chunk() * s.grip_bins(), out.grip.len())?;
-        math::check_finite(features, What::Features)?;
+        let (nt, nr, ng) = (s.trans_bins(), s.rot_bins(), s.grip_bins());
         for t in 0..s.chunk() {
-            let (nt, nr, ng) = (s.trans_bins(), s.rot_bins(), s.grip_bins());
             let slot = LogitsMut {
                 trans: out.trans.get_mut(t * nt..(t + 1) * nt).unwrap_or(&mut []),
                 rot: out.rot.get_mut(t * nr..(t + 1) * nr).unwrap_or(&mut []),
@@ -153,8 +139,8 @@ impl<'a> Head<'a> {
         Ok(())
     }
 
-    /// Runs slot `t` only, writing `[bins]` per branch; lets a controller spread a chunk's
-    /// work over several ticks.
+    /// Runs slot `t` of a heatmap head only, writing `[bins]` per branch; lets a controller
+    /// spread a chunk's work over several ticks.
     pub fn forward_slot(
         &self,
         t: usize,
@@ -163,11 +149,63 @@ impl<'a> Head<'a> {
         out: LogitsMut<'_>,
     ) -> Result<()> {
         let s = &self.spec;
-        need(What::Features, s.feature_len(), features.len())?;
-        need(What::Scratch, s.scratch_len(), scratch.len())?;
+        if s.kind != HeadKind::Heatmap {
+            return Err(Error::Shape {
+                what: "a regression head has no heatmaps: use forward_regression",
+            });
+        }
         need(What::Translation, s.trans_bins(), out.trans.len())?;
         need(What::Rotation, s.rot_bins(), out.rot.len())?;
         need(What::Gripper, s.grip_bins(), out.grip.len())?;
+        let (act, branch) = self.trunk(t, features, scratch)?;
+        let hid = branch.get_mut(..s.trans_hidden as usize).unwrap_or(&mut []);
+        self.linear(Param::TransHidden, act, hid, true);
+        self.linear(Param::TransOut, hid, out.trans, false);
+        if s.rot_grid.is_some() {
+            let hid = branch.get_mut(..s.rot_hidden as usize).unwrap_or(&mut []);
+            self.linear(Param::RotHidden, act, hid, true);
+            self.linear(Param::RotOut, hid, out.rot, false);
+        }
+        if s.grip_bins > 0 {
+            self.linear(Param::Grip, act, out.grip, false);
+        }
+        Ok(())
+    }
+
+    /// Runs all `T` slots of a regression (L1) head: `out` receives the normalized actions
+    /// `[T, D]` (decode them with [`HeadSpec::decode_regression`]).
+    pub fn forward_regression(
+        &self,
+        features: &[f32],
+        scratch: &mut [f32],
+        out: &mut [f32],
+    ) -> Result<()> {
+        let s = &self.spec;
+        if s.kind != HeadKind::Regression {
+            return Err(Error::Shape {
+                what: "a heatmap head has no regression output: use forward",
+            });
+        }
+        let dim = s.layout.dim();
+        need(What::Output, s.chunk() * dim, out.len())?;
+        for (t, row) in out.chunks_exact_mut(dim).enumerate() {
+            let (act, _) = self.trunk(t, features, scratch)?;
+            self.layer_norm(Param::OutNorm, act);
+            self.linear(Param::Out, act, row, false);
+        }
+        Ok(())
+    }
+
+    /// The trunk for slot `t`: returns its output and the rest of the scratch.
+    fn trunk<'s>(
+        &self,
+        t: usize,
+        features: &[f32],
+        scratch: &'s mut [f32],
+    ) -> Result<(&'s mut [f32], &'s mut [f32])> {
+        let s = &self.spec;
+        need(What::Features, s.feature_len(), features.len())?;
+        need(What::Scratch, s.scratch_len(), scratch.len())?;
         if t >= s.chunk() {
             return Err(Error::Length {
                 what: What::Features,
@@ -184,55 +222,40 @@ impl<'a> Head<'a> {
         let (x, rest) = scratch.split_at_mut_checked(h).ok_or(short)?;
         let (act, rest) = rest.split_at_mut_checked(d).ok_or(short)?;
         let (tmp, branch) = rest.split_at_mut_checked(d).ok_or(short)?;
-
-        match s.input {
-            InputMode::PerSlot => {
-                copy(x, features.get(t * h..(t + 1) * h).unwrap_or(&[]));
-            }
-            InputMode::PerObservation => {
-                let e = self
-                    .tensor(Param::SlotEmbed, Kind::Weight)
-                    .get(t * h..(t + 1) * h)
-                    .unwrap_or(&[]);
-                for ((xi, &fi), &ei) in x.iter_mut().zip(features).zip(e) {
-                    *xi = fi + ei;
-                }
+        let start = if s.input == InputMode::PerSlot {
+            t * h
+        } else {
+            0
+        };
+        let f = features.get(start..start + h).unwrap_or(&[]);
+        if let Err(Error::NonFinite { what, index }) = math::check_finite(f, What::Features) {
+            return Err(Error::NonFinite {
+                what,
+                index: start + index,
+            });
+        }
+        copy(x, f);
+        if s.input == InputMode::PerObservation {
+            let e = self
+                .tensor(Param::SlotEmbed, Kind::Weight)
+                .get(t * h..(t + 1) * h)
+                .unwrap_or(&[]);
+            for (xi, &ei) in x.iter_mut().zip(e) {
+                *xi += ei;
             }
         }
-        layer_norm(
-            x,
-            self.tensor(Param::InNorm, Kind::Weight),
-            self.tensor(Param::InNorm, Kind::Bias),
-        );
+        self.layer_norm(Param::InNorm, x);
         self.linear(Param::InProj, x, act, true);
         for b in 0..s.blocks {
             copy(tmp, act);
-            layer_norm(
-                tmp,
-                self.tensor(Param::BlockNorm(b), Kind::Weight),
-                self.tensor(Param::BlockNorm(b), Kind::Bias),
-            );
-            let (w, bias) = (
+            self.layer_norm(Param::BlockNorm(b), tmp);
+            nn::residual_relu(
                 self.tensor(Param::BlockLinear(b), Kind::Weight),
                 self.tensor(Param::BlockLinear(b), Kind::Bias),
+                tmp,
+                act,
             );
-            for ((a, row), &bo) in act.iter_mut().zip(w.chunks_exact(d)).zip(bias) {
-                let v = math::dot(row, tmp) + bo;
-                *a += if v > 0.0 { v } else { 0.0 };
-            }
         }
-        let th = s.trans_hidden as usize;
-        let hid = branch.get_mut(..th).unwrap_or(&mut []);
-        self.linear(Param::TransHidden, act, hid, true);
-        self.linear(Param::TransOut, hid, out.trans, false);
-        if s.rot_grid.is_some() {
-            let hid = branch.get_mut(..s.rot_hidden as usize).unwrap_or(&mut []);
-            self.linear(Param::RotHidden, act, hid, true);
-            self.linear(Param::RotOut, hid, out.rot, false);
-        }
-        if s.grip_bins > 0 {
-            self.linear(Param::Grip, act, out.grip, false);
-        }
-        Ok(())
+        Ok((act, branch))
     }
 }

@@ -12,8 +12,10 @@ pub mod head;
 pub mod layout;
 pub mod loss;
 pub mod math;
+pub mod nn;
 pub mod norm;
 pub mod spec;
+pub mod synth;
 pub mod target;
 pub mod topk;
 

@@ -22,23 +22,29 @@ use crate::target::Blob;
 
 /// Soft cross-entropy of logits `z` against the target `q`.
 pub fn soft_cross_entropy(z: &[f32], q: &Blob) -> Result<f32> {
-    math::check_finite(z, What::Logits)?;
-    let qz = q.dot(z)?;
-    Ok(math::log_sum_exp(z, Exp::Exact) - qz)
+    let m = math::max_finite(z, What::Logits)?;
+    // Both terms shifted by the maximum, so huge finite logits lose no precision.
+    let qz = q.dot_shifted(z, m)?;
+    Ok(math::log_sum_exp(z, Exp::Exact) - m - qz)
 }
 
 /// Soft cross-entropy of `z` against `q`; overwrites `z` with `scale * (softmax(z) - q)`, the
 /// gradient of `scale * CE` (use `scale = 1 / (batch * slots)` for the published mean).
 pub fn soft_cross_entropy_grad(z: &mut [f32], q: &Blob, scale: f32) -> Result<f32> {
-    math::check_finite(z, What::Logits)?;
-    let qz = q.dot(z)?;
-    let lse = math::log_sum_exp(z, Exp::Exact);
+    let m = math::max_finite(z, What::Logits)?;
+    let qz = q.dot_shifted(z, m)?;
+    // One exponential per logit: z becomes e^(z - m), then scale * (e / sum - q).
+    for v in z.iter_mut() {
+        *v = libm::expf(*v - m);
+    }
+    let total = math::sum(z);
+    let inv = 1.0 / total;
     q.for_each(|i, qi| {
         if let Some(v) = z.get_mut(i) {
-            *v = scale * (libm::expf(*v - lse) - qi);
+            *v = scale * (*v * inv - qi);
         }
     });
-    Ok(lse - qz)
+    Ok(libm::logf(total) - qz)
 }
 
 /// Cross-entropy of two-or-more-bin logits against a one-hot label; overwrites `z` with
@@ -64,6 +70,17 @@ pub fn bce_with_logits(z: f32, y: bool) -> f32 {
 /// Gradient of [`bce_with_logits`] with respect to `z`: `sigmoid(z) - y`.
 pub fn bce_with_logits_grad(z: f32, y: bool) -> f32 {
     math::sigmoid(z) - if y { 1.0 } else { 0.0 }
+}
+
+/// Gradient of `|p - t|` with respect to `p`: the sign of `p - t` (0 at equality).
+pub fn l1_grad(p: f32, t: f32) -> f32 {
+    if p > t {
+        1.0
+    } else if p < t {
+        -1.0
+    } else {
+        0.0
+    }
 }
 
 /// Mean absolute error, the L1 regression baseline's loss, for one normalized action.

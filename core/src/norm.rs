@@ -35,7 +35,7 @@ pub struct AxisNorm {
 }
 
 impl AxisNorm {
-    /// Stats of one axis; both finite and `q01 <= q99`.
+    /// Stats of one axis; both finite, `q01 <= q99` and `q99 - q01` finite.
     pub fn new(q01: f32, q99: f32) -> Result<Self> {
         if !q01.is_finite() {
             return Err(Error::InvalidParameter {
@@ -43,7 +43,7 @@ impl AxisNorm {
                 value: q01,
             });
         }
-        if !(q99.is_finite() && q99 >= q01) {
+        if !(q99.is_finite() && q99 >= q01 && (q99 - q01).is_finite()) {
             return Err(Error::InvalidParameter {
                 name: "q99",
                 value: q99,

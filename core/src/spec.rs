@@ -24,6 +24,7 @@ use crate::error::{Error, Result, What};
 use crate::grid::{Axis, Grid3};
 use crate::gripper::{Gripper, GripperMap};
 use crate::layout::{ActionLayout, MAX_DIM};
+use crate::math;
 use crate::norm::AxisNorm;
 use crate::target::Blob;
 use crate::topk::TopK;
@@ -41,6 +42,16 @@ pub const MAX_PARAMS: usize = 1 << 30;
 /// LayerNorm epsilon (PyTorch's default).
 pub const LAYER_NORM_EPS: f32 = 1e-5;
 
+/// Which output the head has.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum HeadKind {
+    /// ActionMap: translation / rotation heatmaps and gripper logits.
+    Heatmap,
+    /// OpenVLA-OFT's L1 regression baseline: the trunk, a LayerNorm and a Linear to the
+    /// normalized action (the gripper regressed raw).
+    Regression,
+}
+
 /// How backbone features reach the head.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum InputMode {
@@ -53,6 +64,8 @@ pub enum InputMode {
 /// Everything about a head except its weights.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct HeadSpec {
+    /// Heatmap head or L1 regression baseline.
+    pub kind: HeadKind,
     /// Which action dimensions are translation, rotation, gripper.
     pub layout: ActionLayout,
     /// Quantile stats per action dimension, robot units (the gripper's entry is kept, not used).
@@ -112,6 +125,10 @@ pub enum Param {
     RotOut,
     /// Gripper Linear.
     Grip,
+    /// Regression head's output LayerNorm.
+    OutNorm,
+    /// Regression head's output Linear.
+    Out,
 }
 
 /// Weight or bias of a [`Param`].
@@ -136,6 +153,8 @@ pub struct TensorSpec {
     pub rank: u8,
     /// Offset in the payload, in f32 elements.
     pub offset: usize,
+    /// The head it belongs to (names differ: the regression head uses OFT's).
+    pub head: HeadKind,
 }
 
 impl TensorSpec {
@@ -160,9 +179,17 @@ impl TensorSpec {
 }
 
 impl fmt::Display for TensorSpec {
-    /// The PyTorch `state_dict` name of the published module.
+    /// The PyTorch `state_dict` name of the published module (ActionMap's heatmap head, or
+    /// OpenVLA-OFT's `L1RegressionActionHead`).
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let regression = self.head == HeadKind::Regression;
         match self.param {
+            Param::InNorm if regression => f.write_str("model.layer_norm1")?,
+            Param::InProj if regression => f.write_str("model.fc1")?,
+            Param::BlockNorm(i) if regression => write!(f, "model.mlp_resnet_blocks.{i}.ffn.0")?,
+            Param::BlockLinear(i) if regression => write!(f, "model.mlp_resnet_blocks.{i}.ffn.1")?,
+            Param::OutNorm => f.write_str("model.layer_norm2")?,
+            Param::Out => f.write_str("model.fc2")?,
             Param::SlotEmbed => f.write_str("slot_embed")?,
             Param::InNorm => f.write_str("trunk.0")?,
             Param::InProj => f.write_str("trunk.1")?,
@@ -239,6 +266,7 @@ impl HeadSpec {
     pub fn example() -> Result<HeadSpec> {
         let axis = Axis::padded(0.2, 1)?;
         Ok(HeadSpec {
+            kind: HeadKind::Heatmap,
             layout: ActionLayout::XYZ_G,
             norm: core::iter::repeat_n(AxisNorm::IDENTITY, 4).collect(),
             trans_grid: Grid3::cube(axis, [8, 8, 4])?,
@@ -293,8 +321,10 @@ impl HeadSpec {
             });
         }
         self.gripper.validate()?;
-        match (self.grip_bins, self.layout.grip()) {
-            (1 | 2, Some(_)) | (0, None) => {}
+        match (self.kind, self.grip_bins, self.layout.grip()) {
+            (HeadKind::Heatmap, 1 | 2, Some(_))
+            | (HeadKind::Heatmap, 0, None)
+            | (HeadKind::Regression, 0, _) => {}
             _ => {
                 return Err(Error::Shape {
                     what: "gripper outputs vs layout",
@@ -312,8 +342,10 @@ impl HeadSpec {
         }
         check_width("in_dim", self.in_dim as usize)?;
         check_width("hidden", self.hidden as usize)?;
-        check_width("trans_hidden", self.trans_hidden as usize)?;
-        if self.rot_grid.is_some() {
+        if self.kind == HeadKind::Heatmap {
+            check_width("trans_hidden", self.trans_hidden as usize)?;
+        }
+        if self.kind == HeadKind::Heatmap && self.rot_grid.is_some() {
             check_width("rot_hidden", self.rot_hidden as usize)?;
         }
         if usize::from(self.blocks) > MAX_BLOCKS {
@@ -380,6 +412,7 @@ impl HeadSpec {
                 shape,
                 rank,
                 offset,
+                head: self.kind,
             };
             let len = shape[0]
                 .checked_mul(if rank == 2 { shape[1] } else { 1 })
@@ -412,6 +445,12 @@ impl HeadSpec {
             push(Param::BlockNorm(b), Kind::Weight, [d, 1], 1)?;
             push(Param::BlockNorm(b), Kind::Bias, [d, 1], 1)?;
             linear(&mut push, Param::BlockLinear(b), d, d)?;
+        }
+        if self.kind == HeadKind::Regression {
+            push(Param::OutNorm, Kind::Weight, [d, 1], 1)?;
+            push(Param::OutNorm, Kind::Bias, [d, 1], 1)?;
+            linear(&mut push, Param::Out, self.layout.dim(), d)?;
+            return Ok(out);
         }
         let th = self.trans_hidden as usize;
         linear(&mut push, Param::TransHidden, th, d)?;
@@ -470,6 +509,14 @@ impl HeadSpec {
                 *x = a;
             }
         }
+        // A finite value far beyond the stats normalizes to +-inf, which a periodic grid cannot
+        // wrap (NaN); refuse it rather than return NaN.
+        if let Some(index) = u.iter().take(dim).position(|x| !x.is_finite()) {
+            return Err(Error::NonFinite {
+                what: What::Action,
+                index,
+            });
+        }
         Ok(u)
     }
 
@@ -492,6 +539,48 @@ impl HeadSpec {
             .and_then(|g| action.get(g))
             .map(|&a| self.gripper.label(a));
         Ok(SlotTarget { trans, rot, grip })
+    }
+
+    /// Decodes one slot of a regression head's output (normalized actions, the gripper raw)
+    /// into an action in robot units; the gripper is thresholded at the midpoint of the map.
+    pub fn decode_regression(&self, out: &[f32]) -> Result<Action> {
+        let dim = self.layout.dim();
+        if out.len() != dim {
+            return Err(Error::Length {
+                what: What::Output,
+                expected: dim,
+                actual: out.len(),
+            });
+        }
+        math::check_finite(out, What::Output)?;
+        let mut values = [0.0; MAX_DIM];
+        for ((v, &u), n) in values.iter_mut().zip(out).zip(&self.norm) {
+            *v = n.denormalize(u);
+        }
+        let gripper = self.layout.grip().and_then(|g| out.get(g)).map(|&raw| {
+            let closed = self.gripper.label(raw);
+            let p_close = ((raw - self.gripper.open) / (self.gripper.close - self.gripper.open))
+                .clamp(0.0, 1.0);
+            Gripper {
+                value: if closed {
+                    self.gripper.close
+                } else {
+                    self.gripper.open
+                },
+                p_close,
+                closed,
+            }
+        });
+        if let (Some(g), Some(r)) = (self.layout.grip(), gripper) {
+            if let Some(x) = values.get_mut(g) {
+                *x = r.value;
+            }
+        }
+        Ok(Action {
+            values,
+            dim: self.layout.dim() as u8,
+            gripper,
+        })
     }
 
     /// Decodes one slot's logits into an action in robot units.

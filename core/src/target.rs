@@ -19,7 +19,6 @@
 
 use crate::error::{Error, Result, What};
 use crate::grid::{Axis, Grid3, MAX_AXIS_BINS};
-use crate::math;
 
 /// A separable Gaussian-blob target over a [`Grid3`].
 #[derive(Debug, Clone)]
@@ -32,16 +31,33 @@ pub struct Blob {
 fn blob_1d(axis: &Axis, center: f32, sigma: f32, out: &mut [f32; MAX_AXIS_BINS]) {
     let n = axis.len();
     let inv = -0.5 / (sigma * sigma);
+    // Beyond the ends of a linear axis, measure from the nearest end: with `excess` the distance
+    // from `center` to the axis, `d^2 - excess^2 = e (e + 2 excess)` for `e` the distance to that
+    // end. Squaring the full distance instead loses every digit far outside the grid (and
+    // overflows to inf - inf = NaN beyond ~1e19).
+    let (point, excess) = if axis.is_periodic() {
+        (center, 0.0)
+    } else {
+        let inside = axis.clamp(center);
+        (inside, libm::fabsf(center - inside))
+    };
     let mut dmin = f32::INFINITY;
     for (i, w) in out.iter_mut().take(n).enumerate() {
-        let d = axis.distance(axis.center(i), center);
-        *w = d * d;
+        let e = axis.distance(axis.center(i), point);
+        *w = if e > 0.0 { e * (e + 2.0 * excess) } else { 0.0 };
         dmin = dmin.min(*w);
     }
-    // Subtracting the smallest squared distance keeps the largest weight at exp(0) = 1.
+    // Subtracting the smallest squared distance keeps the largest weight at exp(0) = 1. The bins
+    // at that distance get exactly 1, so a sigma whose square underflows (inv = -inf) or
+    // overflows (inv = -0) never forms 0 * inf.
     let mut total = 0.0;
     for w in out.iter_mut().take(n) {
-        *w = libm::expf(inv * (*w - dmin));
+        let x = *w - dmin;
+        *w = if x > 0.0 {
+            libm::expf(inv * x.min(f32::MAX))
+        } else {
+            1.0
+        };
         total += *w;
     }
     for w in out.iter_mut().take(n) {
@@ -133,11 +149,18 @@ impl Blob {
 
     /// `sum_b q(b) z(b)` for logits `z`, without materializing `q`.
     pub fn dot(&self, z: &[f32]) -> Result<f32> {
+        self.dot_shifted(z, 0.0)
+    }
+
+    /// `sum_b q(b) (z(b) - shift)`: with `shift = max z` it stays exact for huge logits, since
+    /// `q` sums to 1.
+    pub fn dot_shifted(&self, z: &[f32], shift: f32) -> Result<f32> {
         self.check_len(z.len())?;
         let fz = self.factor(2);
         let mut total = 0.0;
         for (row, gxy) in z.chunks_exact(self.shape[2].max(1)).zip(self.pairs()) {
-            total += gxy * math::dot(row, fz);
+            let r: f32 = row.iter().zip(fz).map(|(&v, &g)| g * (v - shift)).sum();
+            total += gxy * r;
         }
         Ok(total)
     }

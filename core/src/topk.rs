@@ -1,13 +1,17 @@
 //! Allocation-free top-k selection with a bounded worst case, and hard argmax.
 //!
-//! One streaming pass computes the maximum of every chunk of 64 (or more) logits and checks that
+//! One streaming pass computes the maximum of every chunk of 256 (or more) logits and checks that
 //! all are finite. The k-th largest chunk maximum is a lower bound on the k-th largest logit, so
 //! only the chunks ranked in the top k by their maximum, plus chunks tied with the k-th, can hold
-//! a winner. They are visited best first, into a k-element min-heap, and a chunk is skipped as
-//! soon as its maximum cannot beat the heap's worst entry. The cost is one vectorized pass plus
-//! `O(M + k log k + k * chunk * log k)` for `M` chunks, whatever the ordering: ascending,
-//! descending and all-equal inputs cost about what random ones do. Ties are broken by the lower
-//! index, so the selected set is that of a stable descending sort.
+//! a winner, and no logit below that bound can. The chunks are ranked in one screened pass over
+//! their maxima (a selection for k > 32), then visited best first, into a k-element min-heap: a
+//! chunk is skipped as soon as its maximum cannot beat the heap's worst entry, and within a chunk
+//! the block of 16 holding its maximum goes first and every block of 16 that cannot beat the worst
+//! entry costs one vector comparison. The cost is one vectorized pass plus
+//! `O(M k + k log k + k * chunk * log k)` for `M` chunks, whatever the ordering: ascending,
+//! descending and all-equal inputs cost about what random ones do (the decode benchmark,
+//! `bash bench/decode.sh`, measures it). Ties are broken by the lower index, so the selected set
+//! is that of a stable descending sort.
 //!
 //! ```
 //! use actionmap_core::topk::{argmax, TopK};
@@ -26,9 +30,15 @@ use crate::math;
 
 /// Default capacity of a [`TopK`]: the largest k of the paper's ablation is 1000.
 pub const MAX_TOPK: usize = 1024;
-/// Default chunk-table capacity of a [`TopK`]; 4096 chunks of 64 cover a 64^3 grid.
+/// Default chunk-table capacity of a [`TopK`]; 4096 chunks of 256 cover 2^20 voxels, four 64^3
+/// grids (larger grids use longer chunks).
 pub const MAX_CHUNKS: usize = 4096;
-const MIN_CHUNK: usize = 64;
+/// Shortest chunk: long enough that the maximum pass runs at full vector throughput.
+const MIN_CHUNK: usize = 256;
+/// Logits screened at once when a chunk is visited.
+const BLOCK: usize = 16;
+/// Largest k whose chunks are ranked by [`rank_streaming`] rather than a selection.
+const STREAM_RANK: usize = 32;
 
 /// One selected logit: its value and flat index.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -56,7 +66,7 @@ fn rank(a: Cand, b: Cand) -> Ordering {
 }
 
 /// Reusable scratch for selecting up to `K` of the largest logits from grids of up to
-/// `M * 64` voxels (more with larger chunks); about `8 K + 6 M` bytes, no allocation.
+/// `M * 256` voxels (more with larger chunks); about `8 K + 6 M` bytes, no allocation.
 #[derive(Debug, Clone)]
 pub struct TopK<const K: usize = MAX_TOPK, const M: usize = MAX_CHUNKS> {
     heap: [Cand; K],
@@ -100,37 +110,58 @@ impl<const K: usize, const M: usize> TopK<K, M> {
         let chunk = chunk_size(z.len(), M.min(usize::from(u16::MAX)));
         let n_chunks = z.len().div_ceil(chunk);
 
-        // Pass 1: every chunk's maximum, checking finiteness on the way.
+        // Pass 1: every chunk's maximum, and a sum of all logits that is finite if they are.
+        let mut sums = math::SumProbe::default();
         for (c, m) in z.chunks(chunk).zip(self.chunk_max.iter_mut()) {
-            *m = math::lane_max(c).ok_or_else(|| math::first_non_finite(z, What::Logits))?;
+            let (cm, s) = math::max_and_sum(c);
+            *m = cm;
+            math::add_probe(&mut sums, &s);
+        }
+        if !math::all_finite(z, &sums) {
+            return Err(math::first_non_finite(z, What::Logits));
         }
 
         // Pass 2: rank the chunks by their maximum; only the best k can hold winners.
-        let cm = &self.chunk_max;
-        let key = |c: u16| Cand {
-            value: cm.get(usize::from(c)).copied().unwrap_or(f32::NEG_INFINITY),
-            index: u32::from(c),
-        };
-        let order = self.order.get_mut(..n_chunks).unwrap_or(&mut []);
-        for (i, o) in order.iter_mut().enumerate() {
-            *o = i as u16;
-        }
         let kk = k.min(n_chunks);
-        if kk < n_chunks {
-            order.select_nth_unstable_by(kk - 1, |&a, &b| rank(key(a), key(b)));
+        let cm = self.chunk_max.get(..n_chunks).unwrap_or(&[]);
+        let order = self.order.get_mut(..n_chunks).unwrap_or(&mut []);
+        if kk < n_chunks && kk <= STREAM_RANK {
+            rank_streaming(cm, order, kk);
+        } else {
+            let key = |c: u16| Cand {
+                value: cm.get(usize::from(c)).copied().unwrap_or(f32::NEG_INFINITY),
+                index: u32::from(c),
+            };
+            for (i, o) in order.iter_mut().enumerate() {
+                *o = i as u16;
+            }
+            if kk < n_chunks {
+                order.select_nth_unstable_by(kk - 1, |&a, &b| rank(key(a), key(b)));
+            }
+            let prefix = order.get_mut(..kk).unwrap_or(&mut []);
+            prefix.sort_unstable_by(|&a, &b| rank(key(a), key(b)));
         }
-        let prefix = order.get_mut(..kk).unwrap_or(&mut []);
-        prefix.sort_unstable_by(|&a, &b| rank(key(a), key(b)));
 
-        // Pass 3: visit those chunks best first into the heap.
+        // Pass 3: visit those chunks best first into the heap. The k best chunks each hold a
+        // logit >= the k-th best chunk maximum, so no logit below it can be selected.
+        let floor = match self.order.get(kk.saturating_sub(1)) {
+            Some(&c) if kk == k => self
+                .chunk_max
+                .get(usize::from(c))
+                .copied()
+                .unwrap_or(f32::NEG_INFINITY),
+            _ => f32::NEG_INFINITY,
+        };
         self.len = 0;
         for p in 0..kk {
             let c = self.order.get(p).map_or(0, |&c| usize::from(c));
-            self.visit(z, c, chunk, k);
+            self.visit(z, c, chunk, k, floor);
         }
 
-        // Chunks tied with the k-th best maximum may hold equal logits at lower indices.
-        if let Some(&last) = self.order.get(kk.saturating_sub(1)) {
+        // Chunks tied with the k-th best maximum, left out of the ranking, may hold equal logits
+        // at lower indices than the heap's worst entry.
+        let ranked_all = kk == n_chunks;
+        if let Some(&last) = self.order.get(kk.saturating_sub(1)).filter(|_| !ranked_all) {
             let last = usize::from(last);
             let tau = self
                 .chunk_max
@@ -143,7 +174,7 @@ impl<const K: usize, const M: usize> TopK<K, M> {
                     break;
                 }
                 if self.chunk_max.get(c) == Some(&tau) {
-                    self.visit(z, c, chunk, k);
+                    self.visit(z, c, chunk, k, floor);
                 }
             }
         }
@@ -170,7 +201,9 @@ impl<const K: usize, const M: usize> TopK<K, M> {
         })
     }
 
-    fn visit(&mut self, z: &[f32], c: usize, chunk: usize, k: usize) {
+    /// Offers chunk `c`'s logits that are >= `floor` to the heap, skipping the blocks of
+    /// [`BLOCK`] logits that cannot enter it.
+    fn visit(&mut self, z: &[f32], c: usize, chunk: usize, k: usize, floor: f32) {
         let start = c * chunk;
         let head = Cand {
             value: self.chunk_max.get(c).copied().unwrap_or(f32::NEG_INFINITY),
@@ -180,14 +213,45 @@ impl<const K: usize, const M: usize> TopK<K, M> {
             return;
         }
         let end = (start + chunk).min(z.len());
-        for (j, &value) in z.get(start..end).unwrap_or(&[]).iter().enumerate() {
-            self.offer(
-                Cand {
-                    value,
-                    index: (start + j) as u32,
-                },
-                k,
-            );
+        let logits = z.get(start..end).unwrap_or(&[]);
+        // The block holding the chunk's maximum goes first: the heap then fills with the
+        // chunk's best logits whatever their order, and the other blocks mostly fail the screen.
+        let first = logits
+            .chunks(BLOCK)
+            .position(|b| b.iter().fold(false, |hit, &x| hit | (x == head.value)))
+            .unwrap_or(0);
+        let blocks = logits.chunks(BLOCK).enumerate();
+        let first_block = blocks.clone().nth(first);
+        for (b, block) in first_block
+            .into_iter()
+            .chain(blocks.filter(|&(b, _)| b != first))
+        {
+            let base = start + b * BLOCK;
+            // While the heap fills, a logit enters if it is >= floor; then only if it ranks
+            // before the worst entry.
+            let (bar, bar_index) = if self.len == k {
+                let w = self.worst();
+                (w.value, w.index)
+            } else {
+                (floor, u32::MAX)
+            };
+            if beats(block, base, bar, bar_index) {
+                self.offer_all(block, base, k, floor);
+            }
+        }
+    }
+
+    fn offer_all(&mut self, logits: &[f32], base: usize, k: usize, floor: f32) {
+        for (j, &value) in logits.iter().enumerate() {
+            if value >= floor {
+                self.offer(
+                    Cand {
+                        value,
+                        index: (base + j) as u32,
+                    },
+                    k,
+                );
+            }
         }
     }
 
@@ -243,7 +307,79 @@ impl<const K: usize, const M: usize> TopK<K, M> {
     }
 }
 
-/// The smallest power-of-two chunk length (at least 64) that keeps the chunk count within
+/// Fills `order[..kk]` with the `kk` chunks of largest maximum `cm` (ties: lower index), best
+/// first, by insertion in one pass. The maxima are screened [`BLOCK`] at a time against the
+/// current `kk`-th, so most cost a vector comparison; the blocks are taken alternately from both
+/// ends, so that ascending and descending maxima alike meet their best chunks early. The worst
+/// case is `O(M * kk)`, which is why it is used for small `kk` only.
+fn rank_streaming(cm: &[f32], order: &mut [u16], kk: usize) {
+    let none = Cand {
+        value: f32::NEG_INFINITY,
+        index: u32::MAX,
+    };
+    let mut ranked = [none; STREAM_RANK];
+    let ranked = ranked.get_mut(..kk).unwrap_or(&mut []);
+    let n_blocks = cm.len().div_ceil(BLOCK);
+    let (mut front, mut back) = (0, n_blocks);
+    let mut len = 0usize;
+    let mut bar = none;
+    while front < back {
+        let b = if (front + n_blocks - back) % 2 == 0 {
+            front += 1;
+            front - 1
+        } else {
+            back -= 1;
+            back
+        };
+        let base = b * BLOCK;
+        let block = cm.get(base..(base + BLOCK).min(cm.len())).unwrap_or(&[]);
+        if len == kk && !beats(block, base, bar.value, bar.index) {
+            continue;
+        }
+        for (j, &value) in block.iter().enumerate() {
+            let cand = Cand {
+                value,
+                index: (base + j) as u32,
+            };
+            if len == kk && !better(cand, bar) {
+                continue;
+            }
+            let mut p = len.min(kk.saturating_sub(1));
+            len = (len + 1).min(kk);
+            while let Some(&prev) = p.checked_sub(1).and_then(|q| ranked.get(q)) {
+                if !better(cand, prev) {
+                    break;
+                }
+                if let Some(r) = ranked.get_mut(p) {
+                    *r = prev;
+                }
+                p -= 1;
+            }
+            if let Some(r) = ranked.get_mut(p) {
+                *r = cand;
+            }
+            if len == kk {
+                bar = ranked.last().copied().unwrap_or(none);
+            }
+        }
+    }
+    for (o, r) in order.iter_mut().zip(ranked.iter()) {
+        *o = r.index as u16;
+    }
+}
+
+/// Whether any of `values`, the first at index `base`, ranks before `(bar, bar_index)`: is
+/// larger, or equal at a lower index (every index of the block is >= base). One branch-free,
+/// vectorized pass.
+#[inline]
+fn beats(values: &[f32], base: usize, bar: f32, bar_index: u32) -> bool {
+    let ties = base < bar_index as usize;
+    values
+        .iter()
+        .fold(false, |hit, &x| hit | (x > bar) | (ties & (x == bar)))
+}
+
+/// The smallest power-of-two chunk length (at least 256) that keeps the chunk count within
 /// `max_chunks`.
 fn chunk_size(n: usize, max_chunks: usize) -> usize {
     let mut chunk = MIN_CHUNK;
@@ -262,4 +398,88 @@ pub fn argmax(z: &[f32]) -> Result<usize> {
         expected: 1,
         actual: 0,
     })
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::indexing_slicing)]
+mod tests {
+    extern crate std;
+    use std::vec::Vec;
+
+    use super::TopK;
+
+    /// The first `k` indices of a stable descending sort.
+    fn reference(z: &[f32], k: usize) -> Vec<u32> {
+        let mut idx: Vec<u32> = (0..z.len() as u32).collect();
+        // partial_cmp, not total_cmp: the selection treats -0 and +0 as equal.
+        idx.sort_by(|&a, &b| {
+            let (x, y) = (z[a as usize], z[b as usize]);
+            y.partial_cmp(&x).unwrap().then(a.cmp(&b))
+        });
+        idx.truncate(k);
+        idx
+    }
+
+    /// Many chunks (the LIBERO grid has 216): orderings, ties, and chunk tables too small for
+    /// the input, against a stable sort.
+    #[test]
+    fn selection_over_many_chunks_equals_a_stable_sort() {
+        let mut state = 0x2545_f491_4f6c_dd1d_u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let mut top = TopK::<1024, 4096>::new();
+        let mut small = TopK::<64, 8>::new();
+        for case in 0..48 {
+            let n = [300, 4_000, 13_824, 55_296][case / 6 % 4] + (next() % 700) as usize;
+            let z: Vec<f32> = (0..n)
+                .map(|i| match case % 6 {
+                    0 => (next() % 2000) as f32 / 16.0 - 60.0,
+                    1 => [0.0, -0.0, 1.0, -2.0][(next() % 4) as usize],
+                    2 => i as f32,
+                    3 => -(i as f32),
+                    4 => 0.5,
+                    _ => (i / (1 + case)) as f32,
+                })
+                .collect();
+            for k in [1, 2, 10, 31, 33, 100, 1000] {
+                let want = reference(&z, k.min(n));
+                let got: Vec<u32> = top
+                    .select_sorted(&z, k.min(n))
+                    .unwrap()
+                    .iter()
+                    .map(|c| c.index)
+                    .collect();
+                assert_eq!(got, want, "n {n}, k {k}, case {case}");
+                if k <= 64 {
+                    let got: Vec<u32> = small
+                        .select_sorted(&z, k)
+                        .unwrap()
+                        .iter()
+                        .map(|c| c.index)
+                        .collect();
+                    assert_eq!(got, want, "M = 8, n {n}, k {k}, case {case}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn selection_rejects_any_non_finite_logit() {
+        let mut top = TopK::<16, 4096>::new();
+        let mut z = std::vec![1.0f32; 5_000];
+        for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+            for at in [0, 17, 4_095, 4_999] {
+                z[at] = bad;
+                assert!(top.select(&z, 3).is_err(), "{bad} at {at}");
+                z[at] = 1.0;
+            }
+        }
+        // Finite logits whose sum overflows are fine.
+        let z = std::vec![3.0e38f32; 5_000];
+        assert_eq!(top.select_sorted(&z, 2).unwrap()[1].index, 1);
+    }
 }

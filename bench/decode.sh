@@ -1,0 +1,67 @@
+#!/usr/bin/env bash
+# The decode benchmark, end to end, in one command: `bash bench/decode.sh`.
+#
+# 1. generates the benchmark logits once, in Rust (core/examples/bench_logits.rs), as raw f32
+#    files under target/bench-logits/, with the crate's own decoded actions and the fast-exp
+#    decoding error;
+# 2. runs the Criterion benchmark core/benches/decode.rs (same generator) pinned to one core;
+# 3. times the numpy path (bench/decode_numpy.py, numpy pinned by bench/requirements.txt, in the
+#    venv target/bench-venv, created if missing) on those same logits, pinned to the same core
+#    with one BLAS/OpenMP thread;
+# 4. prints a Markdown table of the medians (bench/decode_report.py) and exits non-zero if a
+#    target is missed: one 7-D action <= 10 us, adversarial orderings within 3x of random,
+#    numpy at least 10x slower on the random logits.
+#
+# Environment: BENCH_CPU (core to pin to, default 1), BENCH_ARGS (extra Criterion arguments,
+# e.g. "--measurement-time 5"), PYTHON (interpreter for the venv, default python3.11),
+# BENCH_VENV (default target/bench-venv), NUMPY_BUDGET (seconds per numpy timing, default 0.6),
+# RUSTFLAGS and CARGO_TARGET_DIR as usual; for a target-cpu=native run use its own target dir:
+#   CARGO_TARGET_DIR=target/native RUSTFLAGS="-C target-cpu=native" bash bench/decode.sh
+set -euo pipefail
+
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$root"
+target="${CARGO_TARGET_DIR:-$root/target}"
+case "$target" in /*) ;; *) target="$root/$target" ;; esac
+# Absolute: Criterion runs in core/, the numpy script here.
+export CARGO_TARGET_DIR="$target"
+logits="$target/bench-logits"
+venv="${BENCH_VENV:-$root/target/bench-venv}"
+export CRITERION_HOME="$target/criterion"
+cpu="${BENCH_CPU:-1}"
+
+pin=()
+if command -v taskset >/dev/null 2>&1 && taskset -c "$cpu" true 2>/dev/null; then
+    pin=(taskset -c "$cpu")
+else
+    echo "decode.sh: taskset or CPU $cpu unavailable, running unpinned" >&2
+fi
+export OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
+
+echo "== building (release) and generating the logits" >&2
+cargo build --release --quiet -p actionmap-core --example bench_logits
+cargo bench --quiet -p actionmap-core --bench decode --no-run
+${pin[@]+"${pin[@]}"} cargo run --release --quiet -p actionmap-core --example bench_logits -- "$logits" >&2
+
+python="${PYTHON:-python3.11}"
+if [ ! -x "$venv/bin/python" ]; then
+    echo "== creating $venv" >&2
+    "$python" -m venv "$venv"
+fi
+# A no-op (and offline) once the pinned numpy is there.
+"$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r bench/requirements.txt
+
+echo "== criterion (pinned: ${pin[*]:-no})" >&2
+rm -rf "$CRITERION_HOME/decode_action" "$CRITERION_HOME/decode_chunk8" "$CRITERION_HOME/softargmax"
+# shellcheck disable=SC2086 # BENCH_ARGS is a list of words on purpose
+${pin[@]+"${pin[@]}"} cargo bench --quiet -p actionmap-core --bench decode -- ${BENCH_ARGS:-} >&2
+
+echo "== numpy (pinned: ${pin[*]:-no})" >&2
+${pin[@]+"${pin[@]}"} "$venv/bin/python" bench/decode_numpy.py "$logits" \
+    --out "$logits/numpy.json" --budget "${NUMPY_BUDGET:-0.6}" >&2
+
+# The table goes to stdout and to $logits/table.md; the exit status is the report's.
+"$venv/bin/python" bench/decode_report.py --criterion "$CRITERION_HOME" --logits "$logits" \
+    --command "bash bench/decode.sh" --pinned "${pin[*]:-unpinned}" --rustflags "${RUSTFLAGS:-}" \
+    | tee "$logits/table.md"
+exit "${PIPESTATUS[0]}"

@@ -1,0 +1,59 @@
+//! Per-row layer math of the head: LayerNorm, affine, Linear, ReLU.
+//!
+//! The core's forward pass and the trainer's batched one both call these, so there is one
+//! definition of each layer (LayerNorm with biased variance and `eps = 1e-5`, as PyTorch).
+//!
+//! ```
+//! use actionmap_core::nn;
+//! let mut x = [1.0f32, 2.0, 3.0];
+//! let rstd = nn::normalize(&mut x);
+//! assert!((x[0] + 1.224_742).abs() < 1e-5 && x[1].abs() < 1e-6);
+//! assert!((rstd - 1.224_737).abs() < 1e-5);
+//! let mut y = [0.0f32; 2];
+//! nn::linear(&[1.0, 0.0, 0.0, -1.0, 0.0, 0.0], &[0.5, 0.0], &[2.0, 1.0, 1.0], &mut y, true);
+//! assert_eq!(y, [2.5, 0.0]);
+//! ```
+
+use crate::math;
+use crate::spec::LAYER_NORM_EPS;
+
+/// Normalizes `x` in place to zero mean and unit (biased) variance; returns `1/sqrt(var + eps)`.
+pub fn normalize(x: &mut [f32]) -> f32 {
+    let n = x.len().max(1) as f32;
+    let mean = math::sum(x) / n;
+    let var = x.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
+    let rstd = 1.0 / libm::sqrtf(var + LAYER_NORM_EPS);
+    for v in x.iter_mut() {
+        *v = (*v - mean) * rstd;
+    }
+    rstd
+}
+
+/// `x = x * g + b`, elementwise.
+pub fn affine(x: &mut [f32], g: &[f32], b: &[f32]) {
+    for ((v, &gi), &bi) in x.iter_mut().zip(g).zip(b) {
+        *v = *v * gi + bi;
+    }
+}
+
+/// LayerNorm in place: [`normalize`] then [`affine`].
+pub fn layer_norm(x: &mut [f32], g: &[f32], b: &[f32]) {
+    normalize(x);
+    affine(x, g, b);
+}
+
+/// `y = W x + b`, ReLU'd if `relu`; `W` is `[y.len(), x.len()]` row-major.
+pub fn linear(w: &[f32], b: &[f32], x: &[f32], y: &mut [f32], relu: bool) {
+    for ((yo, row), &bo) in y.iter_mut().zip(w.chunks_exact(x.len().max(1))).zip(b) {
+        let v = math::dot(row, x) + bo;
+        *yo = if relu && v < 0.0 { 0.0 } else { v };
+    }
+}
+
+/// `x = x + ReLU(W t + b)`: the residual block's update from its normalized input `t`.
+pub fn residual_relu(w: &[f32], b: &[f32], t: &[f32], x: &mut [f32]) {
+    for ((xo, row), &bo) in x.iter_mut().zip(w.chunks_exact(t.len().max(1))).zip(b) {
+        let v = math::dot(row, t) + bo;
+        *xo += if v > 0.0 { v } else { 0.0 };
+    }
+}

@@ -1,0 +1,190 @@
+//! Writes the seed corpora of the fuzz targets, then runs every seed through its target's
+//! checks: `write_seeds [CORPUS_DIR]` (default `fuzz/corpus`), one folder per target.
+//!
+//! Seeds are generated rather than committed, so the repository holds no binary blobs and the
+//! weights-file seeds always match the current format.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use actionmap_core::{
+    format, ActionLayout, Axis, AxisNorm, Decoder, Grid3, HeadSpec, InputMode, ABLATION,
+};
+use actionmap_fuzz_harness::{run, LogitsInput, TARGETS};
+
+type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
+
+/// Deterministic small parameters.
+fn params(n: usize) -> Vec<f32> {
+    (0..n)
+        .map(|i| ((i as u64 * 2_654_435_761 % 1000) as f32 / 1000.0 - 0.5) * 0.5)
+        .collect()
+}
+
+/// A 7-D head with a periodic rotation grid, two gripper bins and per-observation input.
+fn spec_7d() -> Result<HeadSpec> {
+    let rot = Axis::new(-1.0, 1.0, 1)?.periodic(true);
+    Ok(HeadSpec {
+        kind: actionmap_core::spec::HeadKind::Heatmap,
+        layout: ActionLayout::XYZ_RPY_G,
+        norm: core::iter::repeat_n(AxisNorm::new(-0.5, 0.5)?, 7).collect(),
+        trans_grid: Grid3::cube(Axis::padded(0.2, 1)?, [6, 6, 4])?,
+        rot_grid: Some(Grid3::cube(rot, [4, 4, 4])?),
+        sigma_rot: 0.2,
+        grip_bins: 2,
+        decoder: "softargmax:0.5".parse()?,
+        chunk: 3,
+        input: InputMode::PerObservation,
+        in_dim: 6,
+        hidden: 8,
+        blocks: 1,
+        trans_hidden: 5,
+        rot_hidden: 4,
+        ..HeadSpec::example()?
+    })
+}
+
+fn weights_seeds() -> Result<Vec<Vec<u8>>> {
+    let minimal = HeadSpec {
+        kind: actionmap_core::spec::HeadKind::Heatmap,
+        decoder: Decoder::Argmax,
+        blocks: 0,
+        chunk: 1,
+        ..HeadSpec::example()?
+    };
+    let mut seeds = Vec::new();
+    for spec in [HeadSpec::example()?, spec_7d()?, minimal] {
+        let p = params(spec.param_count()?);
+        let mut file = vec![0u8; format::encoded_len(&spec)?];
+        format::encode_into(&spec, &p, &mut file)?;
+        // The same head as [header_len][header][payload], framed by the target.
+        let header_len = u32::from_le_bytes(file[12..16].try_into()?) as usize;
+        let mut framed = u16::try_from(header_len)?.to_le_bytes().to_vec();
+        framed.extend_from_slice(&file[format::PREAMBLE..format::PREAMBLE + header_len]);
+        framed.extend_from_slice(format::payload_bytes(&p));
+        seeds.push(file);
+        seeds.push(framed);
+    }
+    Ok(seeds)
+}
+
+fn logits_seeds() -> Vec<Vec<u8>> {
+    let wave = |n: usize| -> Vec<f32> {
+        (0..n)
+            .map(|i| 3.0 * (i as f32 * 0.37).sin() - 0.01 * i as f32)
+            .collect()
+    };
+    let ties = |n: usize| -> Vec<f32> { (0..n).map(|i| (i % 7) as f32).collect() };
+    let base = LogitsInput {
+        kind: 0,
+        fast: false,
+        small_scratch: false,
+        k: 10,
+        temperature: 1.0,
+        bins: [4, 4, 2],
+        periodic: [false; 3],
+        pad_tenths: 2,
+        bounds: None,
+        logits: wave(32),
+    };
+    let cases = [
+        base.clone(),
+        LogitsInput {
+            kind: 1,
+            fast: true,
+            temperature: 0.3,
+            bins: [3, 5, 2],
+            periodic: [false, false, true],
+            logits: wave(30),
+            ..base.clone()
+        },
+        LogitsInput {
+            kind: 2,
+            k: 3,
+            bins: [16, 1, 1],
+            logits: ties(16),
+            ..base.clone()
+        },
+        LogitsInput {
+            kind: 3,
+            small_scratch: true,
+            bins: [8, 8, 8],
+            logits: wave(512),
+            ..base.clone()
+        },
+        LogitsInput {
+            small_scratch: true,
+            k: 16,
+            bins: [16, 16, 1],
+            logits: ties(256),
+            ..base.clone()
+        },
+        LogitsInput {
+            k: 5,
+            bins: [6, 6, 6],
+            periodic: [true; 3],
+            bounds: Some((0.0, 360.0)),
+            logits: wave(216),
+            ..base.clone()
+        },
+        LogitsInput {
+            kind: 1,
+            temperature: 0.1,
+            bins: [16, 16, 16],
+            logits: wave(4096),
+            ..base
+        },
+    ];
+    cases.iter().map(LogitsInput::to_bytes).collect()
+}
+
+fn spec_seeds() -> Vec<Vec<u8>> {
+    let mut texts: Vec<String> = ABLATION.iter().map(|d| d.to_string()).collect();
+    for s in [
+        "topk:10:1.0:fast",
+        "softargmax",
+        "softargmax:0.5:fast",
+        "mean:1",
+        " argmax ",
+        "xyz rpy g",
+        "xyz g",
+        "rpy xyz",
+        "g  xyz\trpy",
+    ] {
+        texts.push(s.to_owned());
+    }
+    texts.into_iter().map(String::into_bytes).collect()
+}
+
+fn write(dir: &Path, seeds: &[Vec<u8>]) -> Result<()> {
+    std::fs::create_dir_all(dir)?;
+    for (i, s) in seeds.iter().enumerate() {
+        std::fs::write(dir.join(format!("seed-{i:02}")), s)?;
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let root = std::env::args_os()
+        .nth(1)
+        .map_or_else(|| PathBuf::from("fuzz/corpus"), PathBuf::from);
+    let corpora = match weights_seeds() {
+        Ok(w) => [w, logits_seeds(), spec_seeds()],
+        Err(e) => {
+            eprintln!("write_seeds: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    for (target, seeds) in TARGETS.iter().zip(&corpora) {
+        let dir = root.join(target);
+        if let Err(e) = write(&dir, seeds) {
+            eprintln!("write_seeds: {}: {e}", dir.display());
+            return ExitCode::FAILURE;
+        }
+        for s in seeds {
+            run(target, s);
+        }
+        println!("{target}: {} seeds in {}", seeds.len(), dir.display());
+    }
+    ExitCode::SUCCESS
+}
