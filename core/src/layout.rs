@@ -15,7 +15,7 @@
 //! # Ok::<(), actionmap_core::Error>(())
 //! ```
 
-use core::fmt;
+use core::fmt::{self, Write};
 use core::str::FromStr;
 
 use serde::{Deserialize, Serialize};
@@ -70,23 +70,14 @@ impl ActionLayout {
         self.grip.map(usize::from)
     }
 
-    /// Re-checks the invariants (used on deserialized headers).
+    /// Re-checks the invariants (used on deserialized headers): a layout is valid exactly when
+    /// it is what its text form parses to, so headers only hold layouts `FromStr` can produce.
     pub fn validate(&self) -> Result<()> {
-        let mut seen = [false; MAX_DIM];
-        let mut mark = |i: u8| match seen.get_mut(usize::from(i)) {
-            Some(s) if !*s && i < self.dim => {
-                *s = true;
-                Ok(())
-            }
+        let mut text: heapless::String<16> = heapless::String::new();
+        write!(text, "{self}").map_err(|_| Error::LayoutSpec)?;
+        match text.parse::<ActionLayout>() {
+            Ok(l) if l == *self => Ok(()),
             _ => Err(Error::LayoutSpec),
-        };
-        self.trans.iter().try_for_each(|&i| mark(i))?;
-        self.rot.iter().flatten().try_for_each(|&i| mark(i))?;
-        self.grip.iter().try_for_each(|&i| mark(i))?;
-        if seen.iter().filter(|s| **s).count() == self.dim() {
-            Ok(())
-        } else {
-            Err(Error::LayoutSpec)
         }
     }
 }

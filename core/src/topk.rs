@@ -2,8 +2,8 @@
 //!
 //! One streaming pass computes the maximum of every chunk of 256 (or more) logits and checks that
 //! all are finite. The k-th largest chunk maximum is a lower bound on the k-th largest logit, so
-//! only the chunks ranked in the top k by their maximum, plus chunks tied with the k-th, can hold
-//! a winner, and no logit below that bound can. The chunks are ranked in one screened pass over
+//! only the chunks ranked in the top k by their maximum (ties: lower chunk first) can hold a
+//! winner, and no logit below that bound can. The chunks are ranked in one screened pass over
 //! their maxima (a selection for k > 32), then visited best first, into a k-element min-heap: a
 //! chunk is skipped as soon as its maximum cannot beat the heap's worst entry, and within a chunk
 //! the block of 16 holding its maximum goes first and every block of 16 that cannot beat the worst
@@ -158,26 +158,9 @@ impl<const K: usize, const M: usize> TopK<K, M> {
             self.visit(z, c, chunk, k, floor);
         }
 
-        // Chunks tied with the k-th best maximum, left out of the ranking, may hold equal logits
-        // at lower indices than the heap's worst entry.
-        let ranked_all = kk == n_chunks;
-        if let Some(&last) = self.order.get(kk.saturating_sub(1)).filter(|_| !ranked_all) {
-            let last = usize::from(last);
-            let tau = self
-                .chunk_max
-                .get(last)
-                .copied()
-                .unwrap_or(f32::NEG_INFINITY);
-            for c in last + 1..n_chunks {
-                let worst = self.worst();
-                if worst.value != tau || c * chunk > worst.index as usize {
-                    break;
-                }
-                if self.chunk_max.get(c) == Some(&tau) {
-                    self.visit(z, c, chunk, k, floor);
-                }
-            }
-        }
+        // No chunk outside the ranking can hold a winner, even on ties: the k ranked chunks'
+        // maxima are k logits at least as large as any of its logits, each at a lower index
+        // when equal (ranked chunks tied at the k-th maximum precede it).
         Ok(self.heap.get(..self.len).unwrap_or(&[]))
     }
 

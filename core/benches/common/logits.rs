@@ -61,36 +61,7 @@ impl Ordering {
     }
 }
 
-/// SplitMix64: tiny, seedable, good enough for benchmark inputs.
-#[derive(Debug, Clone)]
-pub struct Rng(u64);
-
-impl Rng {
-    /// A generator from a seed.
-    pub fn new(seed: u64) -> Self {
-        Rng(seed)
-    }
-
-    /// The next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in `[0, 1)`.
-    pub fn uniform(&mut self) -> f32 {
-        (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32
-    }
-
-    /// Approximately standard normal (Irwin-Hall sum of four uniforms, rescaled).
-    pub fn gaussian(&mut self) -> f32 {
-        let s = self.uniform() + self.uniform() + self.uniform() + self.uniform();
-        (s - 2.0) * 3.0f32.sqrt()
-    }
-}
+pub use actionmap_core::synth::Rng;
 
 /// Fills `out` (a row-major heatmap of `shape`) with Gaussian noise plus a blob of height 8 and
 /// a width of 1.5 voxels at a random voxel.
@@ -105,7 +76,7 @@ pub fn random_heatmap(rng: &mut Rng, shape: [usize; 3], out: &mut [f32]) {
             .zip(center)
             .map(|(&i, c)| (i as f32 - c) * (i as f32 - c))
             .sum();
-        *z = rng.gaussian() + 8.0 * (-d2 * inv).exp();
+        *z = rng.normal() + 8.0 * (-d2 * inv).exp();
     }
 }
 
@@ -156,7 +127,7 @@ impl Case {
             fill(ordering, 1000 + 2 * s, TRANS, t);
             fill(ordering, 1001 + 2 * s, ROT, r);
             *g = match ordering {
-                Ordering::Random => 3.0 * grip_rng.gaussian(),
+                Ordering::Random => 3.0 * grip_rng.normal(),
                 Ordering::Ascending => 1.0,
                 Ordering::Descending => -1.0,
                 Ordering::Equal => 0.0,

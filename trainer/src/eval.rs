@@ -1,0 +1,209 @@
+//! Evaluation: validation loss, per-axis error in robot units, gripper accuracy, and every
+//! decoder of the paper's ablation on the same logits.
+
+use actionmap_core::spec::HeadKind;
+use actionmap_core::{Decoder, TopK, ABLATION};
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::data::Dataset;
+use crate::model::{Cache, Model};
+use crate::train::{gather, mean_loss, TrainError};
+
+/// One decoder's errors.
+#[derive(Debug, Clone, Serialize)]
+pub struct DecoderRow {
+    /// The decoder's text form.
+    pub decoder: String,
+    /// Mean absolute error per action dimension, robot units.
+    pub mae: Vec<f64>,
+    /// Mean over the translation and rotation dimensions.
+    pub mean_mae: f64,
+}
+
+/// The evaluation of a head on a set of samples.
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    /// Samples evaluated.
+    pub samples: usize,
+    /// Mean loss (the head's own objective).
+    pub loss: f64,
+    /// Head's default decoder.
+    pub default_decoder: String,
+    /// MAE per dimension with the default decoder.
+    pub mae: Vec<f64>,
+    /// Gripper accuracy (command side vs ground truth), if the layout has a gripper.
+    pub gripper_accuracy: Option<f64>,
+    /// Every decoder of the ablation (one row, the regression itself, for an L1 head).
+    pub decoders: Vec<DecoderRow>,
+}
+
+/// Decoded actions `[rows, D]` of `model` on samples `idx`, with `decoder` (ignored by a
+/// regression head).
+pub fn predict(
+    model: &Model,
+    ds: &Dataset,
+    idx: &[usize],
+    decoder: &Decoder,
+    batch: usize,
+) -> Result<Vec<f32>, TrainError> {
+    let s = &model.spec;
+    let dim = s.layout.dim();
+    let mut out = Vec::with_capacity(idx.len() * ds.t * dim);
+    let mut cache = Cache::default();
+    for chunk in idx.chunks(batch.max(1)) {
+        let g = gather(ds, chunk);
+        model.forward(&g.batch(), &mut cache);
+        out.extend(decode_rows(model, &cache, g.rows, decoder)?);
+    }
+    Ok(out)
+}
+
+/// Decodes the forward outputs in `cache` (`rows` slots) to robot units.
+pub fn decode_rows(
+    model: &Model,
+    cache: &Cache,
+    rows: usize,
+    decoder: &Decoder,
+) -> Result<Vec<f32>, TrainError> {
+    let s = &model.spec;
+    let dim = s.layout.dim();
+    let (nt, nr, ng) = (s.trans_bins(), s.rot_bins(), s.grip_bins());
+    let per_row: Vec<Result<Vec<f32>, actionmap_core::Error>> = (0..rows)
+        .into_par_iter()
+        .map_init(
+            || Box::new(TopK::<1024, 4096>::new()),
+            |top, r| {
+                let a = match s.kind {
+                    HeadKind::Heatmap => s.decode_action(
+                        decoder,
+                        &cache.lt[r * nt..][..nt],
+                        &cache.lr[r * nr..][..nr],
+                        &cache.lg[r * ng..][..ng],
+                        top,
+                    )?,
+                    HeadKind::Regression => s.decode_regression(&cache.lg[r * dim..][..dim])?,
+                };
+                Ok(a.as_slice().to_vec())
+            },
+        )
+        .collect();
+    let mut out = Vec::with_capacity(rows * dim);
+    for r in per_row {
+        out.extend(r?);
+    }
+    Ok(out)
+}
+
+fn mae(pred: &[f32], truth: &[f32], dim: usize) -> Vec<f64> {
+    let mut sum = vec![0.0f64; dim];
+    for (p, t) in pred.chunks_exact(dim).zip(truth.chunks_exact(dim)) {
+        for ((s, &a), &b) in sum.iter_mut().zip(p).zip(t) {
+            *s += f64::from((a - b).abs());
+        }
+    }
+    let n = (pred.len() / dim).max(1) as f64;
+    sum.into_iter().map(|s| s / n).collect()
+}
+
+/// Evaluates `model` on samples `idx` of `ds`.
+pub fn evaluate(
+    model: &Model,
+    ds: &Dataset,
+    idx: &[usize],
+    batch: usize,
+) -> Result<Report, TrainError> {
+    let s = &model.spec;
+    let dim = s.layout.dim();
+    let truth: Vec<f32> = idx.iter().flat_map(|&i| ds.actions_of(i)).collect();
+    let loss = mean_loss(model, ds, idx, batch)?.total();
+    let decoders: Vec<Decoder> = match s.kind {
+        HeadKind::Heatmap => ABLATION.to_vec(),
+        HeadKind::Regression => vec![s.decoder],
+    };
+    let spatial: Vec<usize> = s
+        .layout
+        .trans()
+        .into_iter()
+        .chain(s.layout.rot().into_iter().flatten())
+        .collect();
+    let mut rows = Vec::new();
+    let mut default = None;
+    for d in &decoders {
+        let pred = predict(model, ds, idx, d, batch)?;
+        let m = mae(&pred, &truth, dim);
+        let mean = spatial.iter().map(|&i| m[i]).sum::<f64>() / spatial.len() as f64;
+        if *d == s.decoder || default.is_none() {
+            default = Some((m.clone(), pred));
+        }
+        let name = if s.kind == HeadKind::Heatmap {
+            d.to_string()
+        } else {
+            "l1-regression".into()
+        };
+        rows.push(DecoderRow {
+            decoder: name,
+            mae: m,
+            mean_mae: mean,
+        });
+    }
+    let (mae_default, pred) = default.unwrap_or_default();
+    let gripper_accuracy = s.layout.grip().map(|g| {
+        let hits = pred
+            .chunks_exact(dim)
+            .zip(truth.chunks_exact(dim))
+            .filter(|(p, t)| s.gripper.label(p[g]) == s.gripper.label(t[g]))
+            .count();
+        hits as f64 / (pred.len() / dim).max(1) as f64
+    });
+    Ok(Report {
+        samples: idx.len(),
+        loss,
+        default_decoder: s.decoder.to_string(),
+        mae: mae_default,
+        gripper_accuracy,
+        decoders: rows,
+    })
+}
+
+impl Report {
+    /// The report as a Markdown table.
+    pub fn markdown(&self, model: &Model) -> String {
+        let s = &model.spec;
+        let names = axis_names(&s.layout.to_string());
+        let mut out = format!(
+            "samples {} | loss {:.4} | gripper accuracy {}\n\n",
+            self.samples,
+            self.loss,
+            self.gripper_accuracy
+                .map_or("-".into(), |a| format!("{:.3}", a))
+        );
+        out += &format!(
+            "| decoder | {} | mean (spatial) |\n|---|{}---|\n",
+            names.join(" | "),
+            "---|".repeat(names.len())
+        );
+        for r in &self.decoders {
+            let cells: Vec<String> = r.mae.iter().map(|m| format!("{m:.4}")).collect();
+            out += &format!(
+                "| `{}` | {} | {:.4} |\n",
+                r.decoder,
+                cells.join(" | "),
+                r.mean_mae
+            );
+        }
+        out
+    }
+}
+
+fn axis_names(layout: &str) -> Vec<String> {
+    layout
+        .split_whitespace()
+        .flat_map(|g| match g {
+            "xyz" => vec!["x", "y", "z"],
+            "rpy" => vec!["roll", "pitch", "yaw"],
+            _ => vec!["grip"],
+        })
+        .map(|n| format!("MAE {n}"))
+        .collect()
+}

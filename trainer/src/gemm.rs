@@ -1,0 +1,87 @@
+//! Row-major matrix products on faer, the one place the trainer multiplies matrices.
+
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
+
+/// A row-major `rows x cols` view of a slice, optionally transposed.
+#[derive(Clone, Copy)]
+pub struct M<'a> {
+    data: &'a [f32],
+    rows: usize,
+    cols: usize,
+    t: bool,
+}
+
+impl<'a> M<'a> {
+    /// The `rows x cols` row-major matrix stored in `data`.
+    pub fn new(data: &'a [f32], rows: usize, cols: usize) -> Self {
+        debug_assert_eq!(data.len(), rows * cols);
+        M {
+            data,
+            rows,
+            cols,
+            t: false,
+        }
+    }
+
+    /// The transpose (a view, no copy).
+    pub fn t(self) -> Self {
+        M { t: !self.t, ..self }
+    }
+
+    fn view(&self) -> MatRef<'a, f32> {
+        let m = MatRef::from_row_major_slice(self.data, self.rows, self.cols);
+        if self.t {
+            m.transpose()
+        } else {
+            m
+        }
+    }
+}
+
+/// The parallelism the trainer's products use (set once from `--threads`).
+pub fn par() -> Par {
+    match rayon::current_num_threads() {
+        0 | 1 => Par::Seq,
+        n => Par::rayon(n),
+    }
+}
+
+/// `c (+)= a b` with `c` a row-major `[a.rows, b.cols]` slice; `add` accumulates.
+pub fn gemm(c: &mut [f32], a: M<'_>, b: M<'_>, add: bool) {
+    let (av, bv) = (a.view(), b.view());
+    let (m, n) = (av.nrows(), bv.ncols());
+    let dst = MatMut::from_row_major_slice_mut(c, m, n);
+    let beta = if add { Accum::Add } else { Accum::Replace };
+    matmul(dst, beta, av, bv, 1.0f32, par());
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn matches_naive_products_in_every_orientation() {
+        let a: Vec<f32> = (0..6).map(|i| i as f32).collect(); // 2x3
+        let b: Vec<f32> = (0..12).map(|i| (i as f32) * 0.5 - 2.0).collect(); // 3x4
+        let mut c = vec![0.0; 8];
+        gemm(&mut c, M::new(&a, 2, 3), M::new(&b, 3, 4), false);
+        for i in 0..2 {
+            for j in 0..4 {
+                let want: f32 = (0..3).map(|k| a[i * 3 + k] * b[k * 4 + j]).sum();
+                assert!((c[i * 4 + j] - want).abs() < 1e-5);
+            }
+        }
+        // (a^T)^T b^T^T, accumulated: doubles the result.
+        let (at, bt) = (transpose(&a, 2, 3), transpose(&b, 3, 4));
+        let before = c.clone();
+        gemm(&mut c, M::new(&at, 3, 2).t(), M::new(&bt, 4, 3).t(), true);
+        for (x, y) in c.iter().zip(&before) {
+            assert!((x - 2.0 * y).abs() < 1e-4);
+        }
+    }
+
+    fn transpose(x: &[f32], r: usize, c: usize) -> Vec<f32> {
+        (0..c * r).map(|i| x[(i % r) * c + i / r]).collect()
+    }
+}

@@ -1,0 +1,127 @@
+//! Batched layers with hand-written backward passes: LayerNorm, ReLU, bias, Linear.
+//!
+//! Rows are independent samples (chunk slots), processed in parallel with rayon. The per-row
+//! normalization is `actionmap_core::nn`'s, so the trainer's forward pass is the core's.
+
+use actionmap_core::nn;
+use rayon::prelude::*;
+
+use crate::gemm::{gemm, M};
+
+/// What a LayerNorm keeps for its backward pass.
+#[derive(Default, Clone)]
+pub struct NormCache {
+    /// Normalized input before the affine map, `[rows, n]`.
+    pub xhat: Vec<f32>,
+    /// `1 / sqrt(var + eps)` per row.
+    pub rstd: Vec<f32>,
+}
+
+/// `y = LayerNorm(x) * g + b` row by row; fills `cache`.
+pub fn layer_norm(
+    x: &[f32],
+    n: usize,
+    g: &[f32],
+    b: &[f32],
+    y: &mut Vec<f32>,
+    cache: &mut NormCache,
+) {
+    let rows = x.len() / n;
+    cache.xhat.clear();
+    cache.xhat.extend_from_slice(x);
+    cache.rstd.resize(rows, 0.0);
+    cache
+        .xhat
+        .par_chunks_mut(n)
+        .zip(cache.rstd.par_iter_mut())
+        .for_each(|(row, r)| *r = nn::normalize(row));
+    y.clear();
+    y.extend_from_slice(&cache.xhat);
+    y.par_chunks_mut(n).for_each(|row| nn::affine(row, g, b));
+}
+
+/// Backward of [`layer_norm`]: accumulates `dg`, `db`, and writes (or with `true`, adds) `dx`
+/// when asked.
+pub fn layer_norm_backward(
+    dy: &[f32],
+    n: usize,
+    g: &[f32],
+    cache: &NormCache,
+    dg: &mut [f32],
+    db: &mut [f32],
+    dx: Option<(&mut [f32], bool)>,
+) {
+    // Parameter gradients: column sums over rows, in a fixed order for determinism.
+    for (dyr, xr) in dy.chunks_exact(n).zip(cache.xhat.chunks_exact(n)) {
+        for (((dgj, dbj), &d), &xh) in dg.iter_mut().zip(db.iter_mut()).zip(dyr).zip(xr) {
+            *dgj += d * xh;
+            *dbj += d;
+        }
+    }
+    let Some((dx, add)) = dx else { return };
+    dx.par_chunks_mut(n)
+        .zip(dy.par_chunks(n))
+        .zip(cache.xhat.par_chunks(n))
+        .zip(cache.rstd.par_iter())
+        .for_each(|(((dxr, dyr), xr), &rstd)| {
+            let inv_n = 1.0 / n as f32;
+            let (mut m1, mut m2) = (0.0f32, 0.0f32);
+            for ((&d, &gj), &xh) in dyr.iter().zip(g).zip(xr) {
+                let dxh = d * gj;
+                m1 += dxh;
+                m2 += dxh * xh;
+            }
+            let (m1, m2) = (m1 * inv_n, m2 * inv_n);
+            for (((o, &d), &gj), &xh) in dxr.iter_mut().zip(dyr).zip(g).zip(xr) {
+                let v = rstd * (d * gj - m1 - xh * m2);
+                *o = if add { *o + v } else { v };
+            }
+        });
+}
+
+/// `y = x W^T + b` for `x: [rows, i]`, `W: [o, i]`, `y: [rows, o]`.
+pub fn linear(x: &[f32], i: usize, w: &[f32], b: &[f32], y: &mut Vec<f32>) {
+    let rows = x.len() / i;
+    let o = b.len();
+    y.resize(rows * o, 0.0);
+    gemm(y, M::new(x, rows, i), M::new(w, o, i).t(), false);
+    y.par_chunks_mut(o).for_each(|row| {
+        for (v, &bb) in row.iter_mut().zip(b) {
+            *v += bb;
+        }
+    });
+}
+
+/// Backward of [`linear`]: `dW += dy^T x`, `db += colsum(dy)`, and `dx (+)= dy W` if asked.
+pub fn linear_backward(
+    dy: &[f32],
+    x: &[f32],
+    i: usize,
+    w: &[f32],
+    dw: &mut [f32],
+    db: &mut [f32],
+    dx: Option<(&mut [f32], bool)>,
+) {
+    let o = db.len();
+    let rows = dy.len() / o;
+    gemm(dw, M::new(dy, rows, o).t(), M::new(x, rows, i), true);
+    let ones = vec![1.0f32; rows];
+    gemm(db, M::new(&ones, 1, rows), M::new(dy, rows, o), true);
+    if let Some((dx, add)) = dx {
+        gemm(dx, M::new(dy, rows, o), M::new(w, o, i), add);
+    }
+}
+
+/// ReLU in place.
+pub fn relu(x: &mut [f32]) {
+    x.par_iter_mut().for_each(|v| *v = v.max(0.0));
+}
+
+/// Zeroes `dy` where the ReLU output `y` was not positive.
+pub fn relu_backward(dy: &mut [f32], y: &[f32]) {
+    dy.par_iter_mut().zip(y.par_iter()).for_each(|(d, &v)| {
+        if v <= 0.0 {
+            *d = 0.0;
+        }
+    });
+}

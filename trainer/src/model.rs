@@ -1,0 +1,529 @@
+//! The trained heads: the shared MLP-ResNet trunk, the heatmap branches and the L1 regression
+//! output, with forward and hand-written backward passes over a batch of chunk slots.
+//!
+//! Parameters live in one `Vec<f32>` in `HeadSpec::tensors()` order, so the weights file is that
+//! vector behind the core's header, and gradients and optimizer moments use the same layout.
+
+use actionmap_core::loss;
+use actionmap_core::spec::{HeadKind, Kind, Param, TensorSpec};
+use actionmap_core::synth::Rng;
+use actionmap_core::{HeadSpec, InputMode};
+use rayon::prelude::*;
+
+use crate::layers::{self, NormCache};
+
+/// A head being trained.
+#[derive(Clone)]
+pub struct Model {
+    /// The head's description.
+    pub spec: HeadSpec,
+    /// Parameters, payload order.
+    pub params: Vec<f32>,
+    tensors: Vec<TensorSpec>,
+}
+
+/// One batch: `rows = B * T` chunk slots.
+pub struct Batch<'a> {
+    /// `[rows, H]` per slot, or `[B, H]` per observation.
+    pub features: &'a [f32],
+    /// `[rows, D]` actions in robot units.
+    pub actions: &'a [f32],
+    /// Number of chunk slots.
+    pub rows: usize,
+}
+
+/// Loss terms of one batch, each a mean over its rows.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Loss {
+    /// Translation soft CE.
+    pub trans: f64,
+    /// Rotation soft CE.
+    pub rot: f64,
+    /// Gripper BCE / CE.
+    pub grip: f64,
+    /// L1 on normalized actions (regression head).
+    pub l1: f64,
+}
+
+impl Loss {
+    /// The optimized total: trans + rot + grip (heatmap) or l1 (regression).
+    pub fn total(&self) -> f64 {
+        self.trans + self.rot + self.grip + self.l1
+    }
+}
+
+/// Activations kept between forward and backward.
+#[derive(Default)]
+pub struct Cache {
+    x0: Vec<f32>,
+    ln0: Vec<f32>,
+    norm0: NormCache,
+    a0: Vec<f32>,
+    blocks: Vec<BlockCache>,
+    out: Vec<f32>,
+    ht: Vec<f32>,
+    hr: Vec<f32>,
+    /// Translation logits `[rows, trans_bins]` (gradients after `loss_and_grad`).
+    pub lt: Vec<f32>,
+    /// Rotation logits `[rows, rot_bins]`.
+    pub lr: Vec<f32>,
+    /// Gripper logits `[rows, grip_bins]`, or the regression output `[rows, D]`.
+    pub lg: Vec<f32>,
+    on: Vec<f32>,
+    norm_out: NormCache,
+    tmp: Vec<f32>,
+}
+
+#[derive(Default)]
+struct BlockCache {
+    norm: NormCache,
+    ln: Vec<f32>,
+    v: Vec<f32>,
+}
+
+impl Model {
+    /// A freshly initialized head (PyTorch defaults: Linear `U(-1/sqrt(in), 1/sqrt(in))`,
+    /// LayerNorm 1/0, slot embedding `N(0, 0.02)`), deterministic in `seed`.
+    pub fn init(spec: HeadSpec, seed: u64) -> actionmap_core::Result<Model> {
+        spec.validate()?;
+        let tensors: Vec<TensorSpec> = spec.tensors()?.into_iter().collect();
+        let mut params = vec![0.0f32; spec.param_count()?];
+        let mut rng = Rng::new(seed);
+        for t in &tensors {
+            let fan_in = match t.param {
+                Param::InNorm | Param::BlockNorm(_) | Param::OutNorm | Param::SlotEmbed => 0,
+                _ => linear_in(&tensors, t),
+            };
+            let dst = &mut params[t.offset..t.offset + t.len()];
+            match (t.param, t.kind) {
+                (Param::SlotEmbed, _) => dst.iter_mut().for_each(|p| *p = 0.02 * rng.normal()),
+                (Param::InNorm | Param::BlockNorm(_) | Param::OutNorm, Kind::Weight) => {
+                    dst.fill(1.0)
+                }
+                (Param::InNorm | Param::BlockNorm(_) | Param::OutNorm, Kind::Bias) => dst.fill(0.0),
+                _ => {
+                    let bound = 1.0 / (fan_in.max(1) as f32).sqrt();
+                    dst.iter_mut().for_each(|p| *p = rng.range(-bound, bound));
+                }
+            }
+        }
+        Ok(Model {
+            spec,
+            params,
+            tensors,
+        })
+    }
+
+    /// A head from existing parameters (a loaded weights file or checkpoint).
+    pub fn from_params(spec: HeadSpec, params: Vec<f32>) -> actionmap_core::Result<Model> {
+        spec.validate()?;
+        let tensors: Vec<TensorSpec> = spec.tensors()?.into_iter().collect();
+        let expected = spec.param_count()?;
+        if params.len() != expected {
+            return Err(actionmap_core::Error::Length {
+                what: actionmap_core::error::What::Payload,
+                expected,
+                actual: params.len(),
+            });
+        }
+        Ok(Model {
+            spec,
+            params,
+            tensors,
+        })
+    }
+
+    /// The tensors, payload order.
+    pub fn tensors(&self) -> &[TensorSpec] {
+        &self.tensors
+    }
+
+    fn find(&self, param: Param, kind: Kind) -> &TensorSpec {
+        self.tensors
+            .iter()
+            .find(|t| t.param == param && t.kind == kind)
+            .expect("tensor of a validated spec")
+    }
+
+    fn p(&self, param: Param, kind: Kind) -> &[f32] {
+        let t = self.find(param, kind);
+        &self.params[t.offset..t.offset + t.len()]
+    }
+
+    /// The gradient slices of a Linear or LayerNorm `param`: (weight, bias).
+    fn g2<'g>(&self, grads: &'g mut [f32], param: Param) -> (&'g mut [f32], &'g mut [f32]) {
+        let (w, b) = (self.find(param, Kind::Weight), self.find(param, Kind::Bias));
+        let (head, tail) = grads.split_at_mut(b.offset);
+        (
+            &mut head[w.offset..w.offset + w.len()],
+            &mut tail[..b.len()],
+        )
+    }
+
+    /// Runs the forward pass; outputs are in `cache.lt`, `cache.lr`, `cache.lg`.
+    pub fn forward(&self, batch: &Batch<'_>, cache: &mut Cache) {
+        let s = &self.spec;
+        let (h, d) = (s.in_dim as usize, s.hidden as usize);
+        let rows = batch.rows;
+        cache.x0.resize(rows * h, 0.0);
+        match s.input {
+            InputMode::PerSlot => cache.x0.copy_from_slice(&batch.features[..rows * h]),
+            InputMode::PerObservation => {
+                let (t, e) = (s.chunk(), self.p(Param::SlotEmbed, Kind::Weight));
+                cache.x0.par_chunks_mut(h).enumerate().for_each(|(r, x)| {
+                    let (f, er) = (&batch.features[(r / t) * h..][..h], &e[(r % t) * h..][..h]);
+                    for ((xi, &fi), &ei) in x.iter_mut().zip(f).zip(er) {
+                        *xi = fi + ei;
+                    }
+                });
+            }
+        }
+        let (g0, b0) = (
+            self.p(Param::InNorm, Kind::Weight),
+            self.p(Param::InNorm, Kind::Bias),
+        );
+        layers::layer_norm(&cache.x0, h, g0, b0, &mut cache.ln0, &mut cache.norm0);
+        layers::linear(
+            &cache.ln0,
+            h,
+            self.p(Param::InProj, Kind::Weight),
+            self.p(Param::InProj, Kind::Bias),
+            &mut cache.a0,
+        );
+        layers::relu(&mut cache.a0);
+        cache.out.clone_from(&cache.a0);
+        cache
+            .blocks
+            .resize_with(usize::from(s.blocks), BlockCache::default);
+        for (i, bc) in cache.blocks.iter_mut().enumerate() {
+            let i = i as u8;
+            let (g, b) = (
+                self.p(Param::BlockNorm(i), Kind::Weight),
+                self.p(Param::BlockNorm(i), Kind::Bias),
+            );
+            layers::layer_norm(&cache.out, d, g, b, &mut bc.ln, &mut bc.norm);
+            let (w, bias) = (
+                self.p(Param::BlockLinear(i), Kind::Weight),
+                self.p(Param::BlockLinear(i), Kind::Bias),
+            );
+            layers::linear(&bc.ln, d, w, bias, &mut bc.v);
+            layers::relu(&mut bc.v);
+            cache
+                .out
+                .par_iter_mut()
+                .zip(bc.v.par_iter())
+                .for_each(|(o, &v)| *o += v);
+        }
+        match s.kind {
+            HeadKind::Heatmap => {
+                let th = s.trans_hidden as usize;
+                layers::linear(
+                    &cache.out,
+                    d,
+                    self.p(Param::TransHidden, Kind::Weight),
+                    self.p(Param::TransHidden, Kind::Bias),
+                    &mut cache.ht,
+                );
+                layers::relu(&mut cache.ht);
+                layers::linear(
+                    &cache.ht,
+                    th,
+                    self.p(Param::TransOut, Kind::Weight),
+                    self.p(Param::TransOut, Kind::Bias),
+                    &mut cache.lt,
+                );
+                if s.rot_grid.is_some() {
+                    let rh = s.rot_hidden as usize;
+                    layers::linear(
+                        &cache.out,
+                        d,
+                        self.p(Param::RotHidden, Kind::Weight),
+                        self.p(Param::RotHidden, Kind::Bias),
+                        &mut cache.hr,
+                    );
+                    layers::relu(&mut cache.hr);
+                    layers::linear(
+                        &cache.hr,
+                        rh,
+                        self.p(Param::RotOut, Kind::Weight),
+                        self.p(Param::RotOut, Kind::Bias),
+                        &mut cache.lr,
+                    );
+                } else {
+                    cache.lr.clear();
+                    cache.lr.resize(rows, 0.0);
+                }
+                if s.grip_bins > 0 {
+                    layers::linear(
+                        &cache.out,
+                        d,
+                        self.p(Param::Grip, Kind::Weight),
+                        self.p(Param::Grip, Kind::Bias),
+                        &mut cache.lg,
+                    );
+                } else {
+                    cache.lg.clear();
+                    cache.lg.resize(rows, 0.0);
+                }
+            }
+            HeadKind::Regression => {
+                let (g, b) = (
+                    self.p(Param::OutNorm, Kind::Weight),
+                    self.p(Param::OutNorm, Kind::Bias),
+                );
+                layers::layer_norm(&cache.out, d, g, b, &mut cache.on, &mut cache.norm_out);
+                layers::linear(
+                    &cache.on,
+                    d,
+                    self.p(Param::Out, Kind::Weight),
+                    self.p(Param::Out, Kind::Bias),
+                    &mut cache.lg,
+                );
+            }
+        }
+    }
+
+    /// Forward, loss and backward for one batch; `grads` (payload layout) is overwritten.
+    pub fn loss_and_grad(
+        &self,
+        batch: &Batch<'_>,
+        cache: &mut Cache,
+        grads: &mut [f32],
+    ) -> actionmap_core::Result<Loss> {
+        self.forward(batch, cache);
+        let loss = self.output_grad(batch, cache)?;
+        grads.fill(0.0);
+        self.backward(cache, grads);
+        Ok(loss)
+    }
+
+    /// The loss of the forward outputs in `cache`, replacing them with their gradients.
+    fn output_grad(&self, batch: &Batch<'_>, cache: &mut Cache) -> actionmap_core::Result<Loss> {
+        let s = &self.spec;
+        let rows = batch.rows;
+        let dim = s.layout.dim();
+        let scale = 1.0 / rows as f32;
+        match s.kind {
+            HeadKind::Heatmap => {
+                let (nt, nr, ng) = (s.trans_bins(), s.rot_bins(), s.grip_bins());
+                // Absent branches keep one dummy logit per row so the rows zip uniformly.
+                let per_row: Vec<actionmap_core::Result<[f64; 3]>> = cache
+                    .lt
+                    .par_chunks_mut(nt)
+                    .zip(cache.lr.par_chunks_mut(nr.max(1)))
+                    .zip(cache.lg.par_chunks_mut(ng.max(1)))
+                    .enumerate()
+                    .map(|(r, ((lt, lr), lg))| {
+                        let target = s.target(&batch.actions[r * dim..][..dim])?;
+                        let ct = loss::soft_cross_entropy_grad(lt, &target.trans, scale)?;
+                        let cr = match &target.rot {
+                            Some(q) if nr > 0 => loss::soft_cross_entropy_grad(lr, q, scale)?,
+                            _ => 0.0,
+                        };
+                        let cg = match target.grip {
+                            Some(y) if ng == 1 => {
+                                let z = lg[0];
+                                lg[0] = scale * loss::bce_with_logits_grad(z, y);
+                                loss::bce_with_logits(z, y)
+                            }
+                            Some(y) if ng == 2 => {
+                                loss::one_hot_cross_entropy_grad(lg, usize::from(y), scale)?
+                            }
+                            _ => 0.0,
+                        };
+                        Ok([f64::from(ct), f64::from(cr), f64::from(cg)])
+                    })
+                    .collect();
+                let mut l = Loss::default();
+                for r in per_row {
+                    let [a, b, c] = r?;
+                    l.trans += a;
+                    l.rot += b;
+                    l.grip += c;
+                }
+                l.trans /= rows as f64;
+                l.rot /= rows as f64;
+                l.grip /= rows as f64;
+                Ok(l)
+            }
+            HeadKind::Regression => {
+                let n = (rows * dim) as f32;
+                let per_row: Vec<actionmap_core::Result<f64>> = cache
+                    .lg
+                    .par_chunks_mut(dim)
+                    .enumerate()
+                    .map(|(r, pred)| {
+                        let u = s.normalize(&batch.actions[r * dim..][..dim])?;
+                        let mut sum = 0.0f64;
+                        for (p, &t) in pred.iter_mut().zip(&u) {
+                            sum += f64::from((*p - t).abs());
+                            *p = loss::l1_grad(*p, t) / n;
+                        }
+                        Ok(sum)
+                    })
+                    .collect();
+                let mut total = 0.0;
+                for r in per_row {
+                    total += r?;
+                }
+                Ok(Loss {
+                    l1: total / f64::from(n),
+                    ..Loss::default()
+                })
+            }
+        }
+    }
+
+    fn backward(&self, cache: &mut Cache, grads: &mut [f32]) {
+        let s = &self.spec;
+        let (h, d) = (s.in_dim as usize, s.hidden as usize);
+        let rows = cache.out.len() / d;
+        let mut dout = vec![0.0f32; rows * d];
+        match s.kind {
+            HeadKind::Heatmap => {
+                let th = s.trans_hidden as usize;
+                let mut dh = vec![0.0f32; rows * th];
+                self.branch_backward(
+                    grads,
+                    Param::TransOut,
+                    Param::TransHidden,
+                    &cache.lt,
+                    &cache.ht,
+                    th,
+                    &cache.out,
+                    &mut dh,
+                    &mut dout,
+                );
+                if s.rot_grid.is_some() {
+                    let rh = s.rot_hidden as usize;
+                    let mut dh = vec![0.0f32; rows * rh];
+                    self.branch_backward(
+                        grads,
+                        Param::RotOut,
+                        Param::RotHidden,
+                        &cache.lr,
+                        &cache.hr,
+                        rh,
+                        &cache.out,
+                        &mut dh,
+                        &mut dout,
+                    );
+                }
+                if s.grip_bins > 0 {
+                    let w = self.p(Param::Grip, Kind::Weight);
+                    let (dw, db) = self.g2(grads, Param::Grip);
+                    layers::linear_backward(
+                        &cache.lg,
+                        &cache.out,
+                        d,
+                        w,
+                        dw,
+                        db,
+                        Some((&mut dout, true)),
+                    );
+                }
+            }
+            HeadKind::Regression => {
+                let mut don = vec![0.0f32; rows * d];
+                let w = self.p(Param::Out, Kind::Weight);
+                let (dw, db) = self.g2(grads, Param::Out);
+                layers::linear_backward(
+                    &cache.lg,
+                    &cache.on,
+                    d,
+                    w,
+                    dw,
+                    db,
+                    Some((&mut don, false)),
+                );
+                let g = self.p(Param::OutNorm, Kind::Weight);
+                let (dg, db) = self.g2(grads, Param::OutNorm);
+                layers::layer_norm_backward(
+                    &don,
+                    d,
+                    g,
+                    &cache.norm_out,
+                    dg,
+                    db,
+                    Some((&mut dout, true)),
+                );
+            }
+        }
+        // Residual blocks, last first: a' = a + relu(W LN(a) + b).
+        cache.tmp.resize(rows * d, 0.0);
+        for (i, bc) in cache.blocks.iter().enumerate().rev() {
+            let i = i as u8;
+            let mut du = dout.clone();
+            layers::relu_backward(&mut du, &bc.v);
+            let w = self.p(Param::BlockLinear(i), Kind::Weight);
+            let (dw, db) = self.g2(grads, Param::BlockLinear(i));
+            layers::linear_backward(&du, &bc.ln, d, w, dw, db, Some((&mut cache.tmp, false)));
+            let g = self.p(Param::BlockNorm(i), Kind::Weight);
+            let (dg, db) = self.g2(grads, Param::BlockNorm(i));
+            layers::layer_norm_backward(
+                &cache.tmp,
+                d,
+                g,
+                &bc.norm,
+                dg,
+                db,
+                Some((&mut dout, true)),
+            );
+        }
+        // Input projection and LayerNorm.
+        layers::relu_backward(&mut dout, &cache.a0);
+        let w = self.p(Param::InProj, Kind::Weight);
+        let (dw, db) = self.g2(grads, Param::InProj);
+        let mut dln0 = vec![0.0f32; rows * h];
+        layers::linear_backward(&dout, &cache.ln0, h, w, dw, db, Some((&mut dln0, false)));
+        let g = self.p(Param::InNorm, Kind::Weight);
+        let (dg, db) = self.g2(grads, Param::InNorm);
+        if s.input == InputMode::PerObservation {
+            let mut dx0 = vec![0.0f32; rows * h];
+            layers::layer_norm_backward(&dln0, h, g, &cache.norm0, dg, db, Some((&mut dx0, false)));
+            let e = self.find(Param::SlotEmbed, Kind::Weight);
+            let de = &mut grads[e.offset..e.offset + e.len()];
+            let t = s.chunk();
+            for (r, row) in dx0.chunks_exact(h).enumerate() {
+                for (o, &v) in de[(r % t) * h..][..h].iter_mut().zip(row) {
+                    *o += v;
+                }
+            }
+        } else {
+            layers::layer_norm_backward(&dln0, h, g, &cache.norm0, dg, db, None);
+        }
+    }
+
+    /// Backward of `out -> Linear -> ReLU -> Linear -> logits`; `dlogits` are the logits'
+    /// gradients, `hidden` the ReLU output; adds into `dout`.
+    #[allow(clippy::too_many_arguments)]
+    fn branch_backward(
+        &self,
+        grads: &mut [f32],
+        out_p: Param,
+        hid_p: Param,
+        dlogits: &[f32],
+        hidden: &[f32],
+        hw: usize,
+        trunk: &[f32],
+        dh: &mut [f32],
+        dout: &mut [f32],
+    ) {
+        let d = self.spec.hidden as usize;
+        let w2 = self.p(out_p, Kind::Weight);
+        let (dw, db) = self.g2(grads, out_p);
+        layers::linear_backward(dlogits, hidden, hw, w2, dw, db, Some((dh, false)));
+        layers::relu_backward(dh, hidden);
+        let w1 = self.p(hid_p, Kind::Weight);
+        let (dw, db) = self.g2(grads, hid_p);
+        layers::linear_backward(dh, trunk, d, w1, dw, db, Some((dout, true)));
+    }
+}
+
+/// The input width of the Linear whose weight or bias `t` is.
+fn linear_in(tensors: &[TensorSpec], t: &TensorSpec) -> usize {
+    tensors
+        .iter()
+        .find(|w| w.param == t.param && w.kind == Kind::Weight && w.rank == 2)
+        .map_or(1, |w| w.shape[1])
+}

@@ -1,0 +1,107 @@
+//! AdamW (decoupled weight decay, PyTorch's defaults) and the learning-rate schedules.
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Learning-rate schedule.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, clap::ValueEnum)]
+pub enum Schedule {
+    /// The OFT recipe: constant.
+    Constant,
+    /// The pi0.5 recipe: linear warm-up, then cosine from `lr` down to `lr_end`.
+    Cosine,
+}
+
+/// Learning rate at `step` (0-based) of `steps`.
+pub fn learning_rate(
+    schedule: Schedule,
+    lr: f32,
+    lr_end: f32,
+    warmup: usize,
+    step: usize,
+    steps: usize,
+) -> f32 {
+    if step < warmup {
+        return lr * (step + 1) as f32 / warmup as f32;
+    }
+    match schedule {
+        Schedule::Constant => lr,
+        Schedule::Cosine => {
+            let span = steps.saturating_sub(warmup).max(1) as f32;
+            let t = ((step - warmup) as f32 / span).min(1.0);
+            lr_end + 0.5 * (lr - lr_end) * (1.0 + (std::f32::consts::PI * t).cos())
+        }
+    }
+}
+
+/// AdamW state: first and second moments in the parameters' layout.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct AdamW {
+    /// Steps taken.
+    pub t: u64,
+    /// First moment.
+    pub m: Vec<f32>,
+    /// Second moment.
+    pub v: Vec<f32>,
+    /// Decoupled weight decay.
+    pub weight_decay: f32,
+}
+
+const BETA1: f32 = 0.9;
+const BETA2: f32 = 0.999;
+const EPS: f32 = 1e-8;
+
+impl AdamW {
+    /// Zeroed moments for `n` parameters.
+    pub fn new(n: usize, weight_decay: f32) -> Self {
+        AdamW {
+            t: 0,
+            m: vec![0.0; n],
+            v: vec![0.0; n],
+            weight_decay,
+        }
+    }
+
+    /// One update of `params` with `grads` at learning rate `lr`.
+    pub fn step(&mut self, params: &mut [f32], grads: &[f32], lr: f32) {
+        self.t += 1;
+        let bc1 = 1.0 - BETA1.powi(self.t as i32);
+        let bc2 = 1.0 - BETA2.powi(self.t as i32);
+        let decay = 1.0 - lr * self.weight_decay;
+        params
+            .par_iter_mut()
+            .zip(grads.par_iter())
+            .zip(self.m.par_iter_mut().zip(self.v.par_iter_mut()))
+            .for_each(|((p, &g), (m, v))| {
+                *m = BETA1 * *m + (1.0 - BETA1) * g;
+                *v = BETA2 * *v + (1.0 - BETA2) * g * g;
+                let update = (*m / bc1) / ((*v / bc2).sqrt() + EPS);
+                *p = *p * decay - lr * update;
+            });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn schedules_follow_the_recipes() {
+        assert_eq!(learning_rate(Schedule::Constant, 5e-4, 0.0, 0, 7, 10), 5e-4);
+        assert!((learning_rate(Schedule::Cosine, 5e-5, 3e-5, 1000, 0, 30000) - 5e-8).abs() < 1e-12);
+        assert!(
+            (learning_rate(Schedule::Cosine, 5e-5, 3e-5, 1000, 1000, 30000) - 5e-5).abs() < 1e-9
+        );
+        assert!(
+            (learning_rate(Schedule::Cosine, 5e-5, 3e-5, 1000, 30000, 30000) - 3e-5).abs() < 1e-9
+        );
+    }
+
+    #[test]
+    fn adamw_first_step_moves_by_lr_against_the_gradient_sign() {
+        let mut opt = AdamW::new(2, 0.0);
+        let mut p = vec![1.0, -1.0];
+        opt.step(&mut p, &[0.3, -2.0], 0.1);
+        assert!((p[0] - 0.9).abs() < 1e-6 && (p[1] + 0.9).abs() < 1e-6);
+    }
+}
