@@ -82,7 +82,7 @@ impl GripperMap {
         }
     }
 
-    /// Checks that both values are finite and distinct.
+    /// Checks that both values are finite and distinct, with a finite difference.
     pub fn validate(&self) -> Result<()> {
         if !self.open.is_finite() {
             return Err(Error::InvalidParameter {
@@ -90,7 +90,11 @@ impl GripperMap {
                 value: self.open,
             });
         }
-        if !self.close.is_finite() || self.close == self.open {
+        // `close - open` scales the regression head's p_close: an infinite one makes it NaN.
+        if !self.close.is_finite()
+            || self.close == self.open
+            || !(self.close - self.open).is_finite()
+        {
             return Err(Error::InvalidParameter {
                 name: "gripper close",
                 value: self.close,

@@ -17,15 +17,34 @@
 //! ```
 
 use crate::error::{Result, What};
-use crate::math::{self, Exp};
+use crate::math;
 use crate::target::Blob;
 
 /// Soft cross-entropy of logits `z` against the target `q`.
 pub fn soft_cross_entropy(z: &[f32], q: &Blob) -> Result<f32> {
     let m = math::max_finite(z, What::Logits)?;
-    // Both terms shifted by the maximum, so huge finite logits lose no precision.
+    // Both terms shifted by the maximum, so huge finite logits lose no precision: the
+    // log-sum-exp is formed as ln sum e^(z - m), never as (m + ln sum) - m, which rounds the
+    // sum away once m is large (all logits 3e38 gave 0, not ln n).
     let qz = q.dot_shifted(z, m)?;
-    Ok(math::log_sum_exp(z, Exp::Exact) - m - qz)
+    Ok(libm::logf(exp_sum_shifted(z, m)) - qz)
+}
+
+/// `sum e^(z - m)`, in the eight lanes of [`math::sum`], so that it equals the total that
+/// [`soft_cross_entropy_grad`] forms.
+fn exp_sum_shifted(z: &[f32], m: f32) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let chunks = z.chunks_exact(8);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for (a, &x) in acc.iter_mut().zip(c) {
+            *a += libm::expf(x - m);
+        }
+    }
+    for (a, &x) in acc.iter_mut().zip(tail) {
+        *a += libm::expf(x - m);
+    }
+    acc.iter().sum()
 }
 
 /// Soft cross-entropy of `z` against `q`; overwrites `z` with `scale * (softmax(z) - q)`, the
@@ -50,14 +69,16 @@ pub fn soft_cross_entropy_grad(z: &mut [f32], q: &Blob, scale: f32) -> Result<f3
 /// Cross-entropy of two-or-more-bin logits against a one-hot label; overwrites `z` with
 /// `scale * (softmax(z) - onehot)`.
 pub fn one_hot_cross_entropy_grad(z: &mut [f32], label: usize, scale: f32) -> Result<f32> {
-    math::check_finite(z, What::Gripper)?;
-    let lse = math::log_sum_exp(z, Exp::Exact);
-    let zl = z.get(label).copied().unwrap_or(0.0);
+    let m = math::max_finite(z, What::Gripper)?;
+    // Shifted by the maximum, as in soft_cross_entropy, so huge logits keep ln sum e^(z - m).
+    let total = exp_sum_shifted(z, m);
+    let zl = z.get(label).map_or(-m, |&v| v - m);
+    let inv = 1.0 / total;
     for (i, v) in z.iter_mut().enumerate() {
         let hot = if i == label { 1.0 } else { 0.0 };
-        *v = scale * (libm::expf(*v - lse) - hot);
+        *v = scale * (libm::expf(*v - m) * inv - hot);
     }
-    Ok(lse - zl)
+    Ok(libm::logf(total) - zl)
 }
 
 /// Binary cross-entropy with logits for label `y` (the gripper: `y = gt > 0`), stable form

@@ -388,6 +388,9 @@ impl HeadSpec {
 
     /// Scratch elements a forward pass needs.
     pub fn scratch_len(&self) -> usize {
+        if self.kind == HeadKind::Regression {
+            return self.in_dim as usize + 2 * self.hidden as usize;
+        }
         let branch = (self.trans_hidden as usize).max(if self.rot_grid.is_some() {
             self.rot_hidden as usize
         } else {

@@ -28,6 +28,11 @@ impl Rng {
         Rng(seed)
     }
 
+    /// The generator's state; `Rng::new(state)` resumes the same stream (checkpoints).
+    pub fn state(&self) -> u64 {
+        self.0
+    }
+
     /// The next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
         self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);

@@ -159,7 +159,12 @@ impl Blob {
         let fz = self.factor(2);
         let mut total = 0.0;
         for (row, gxy) in z.chunks_exact(self.shape[2].max(1)).zip(self.pairs()) {
-            let r: f32 = row.iter().zip(fz).map(|(&v, &g)| g * (v - shift)).sum();
+            // A bin without target mass adds nothing, even where `v - shift` overflows to -inf.
+            let r: f32 = row
+                .iter()
+                .zip(fz)
+                .map(|(&v, &g)| if g > 0.0 { g * (v - shift) } else { 0.0 })
+                .sum();
             total += gxy * r;
         }
         Ok(total)

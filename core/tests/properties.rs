@@ -5,10 +5,12 @@
     clippy::panic
 )]
 //! Property tests of the core (proptest). Grids stay small (at most 6 bins per axis) so the
-//! whole file runs in a few seconds in debug builds.
+//! whole file runs in a few seconds in debug builds; only the top-k selection is also tried at
+//! realistic sizes (up to a 64^3 grid), with few cases.
 
 use actionmap_core::error::What;
 use actionmap_core::math::Exp;
+use actionmap_core::spec::HeadKind;
 use actionmap_core::topk::{argmax, TopK};
 use actionmap_core::{
     format, loss, ActionLayout, Axis, AxisNorm, Blob, Decoder, Error, Grid3, GripperMap, Head,
@@ -325,7 +327,8 @@ proptest! {
     #[test]
     fn topk_select_equals_a_stable_sort(z in selection_input(), k in any::<Index>()) {
         let k = 1 + k.index(z.len());
-        // Chunks of 64 (M = 64 covers 700 logits), and larger chunks when the table is small.
+        // At most 700 logits: up to three chunks of 256 (M = 64 and M = 4), or one chunk grown
+        // to cover them all (M = 1). Many chunks are the next block's business.
         check_selection::<64>(&z, k)?;
         check_selection::<4>(&z, k)?;
         check_selection::<1>(&z, k)?;
@@ -372,6 +375,188 @@ proptest! {
         let i = at.index(z.len());
         z[i] = bad;
         prop_assert_eq!(top.select(&z, 1).map(|_| ()), Err(Error::NonFinite { what: What::Logits, index: i }));
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// top-k selection at realistic sizes
+// ---------------------------------------------------------------------------------------------
+
+/// The kinds of [`big_logits`].
+const BIG_KINDS: usize = 7;
+
+/// `n` logits of kind `kind`, reproducible from `seed` and `param`: random, ascending,
+/// descending, all equal, many ties (drawn from a set of two to four values, +0 and -0 among
+/// them), sawtooth (the peak value tied in every tooth) and steps (runs of equal values across
+/// chunk boundaries, ascending or descending). Generated here rather than element by element by
+/// proptest, which keeps 262_144-logit cases cheap.
+fn big_logits(n: usize, kind: usize, seed: u64, param: usize) -> Vec<f32> {
+    let mut state = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
+    let mut next = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        state
+    };
+    match kind % BIG_KINDS {
+        // 24 random bits: [-1024, 1024) in steps of 1/8192, so ties are rare but happen.
+        0 => (0..n)
+            .map(|_| (next() >> 40) as f32 / 8192.0 - 1024.0)
+            .collect(),
+        1 => (0..n).map(|i| i as f32).collect(),
+        2 => (0..n).map(|i| -(i as f32)).collect(),
+        3 => vec![param as f32 * 0.25 - 3.0; n],
+        4 => {
+            let set = [2.5f32, 0.0, -0.0, -1.0];
+            let set = &set[..2 + param % 3];
+            (0..n)
+                .map(|_| set[(next() % set.len() as u64) as usize])
+                .collect()
+        }
+        5 => {
+            let period = 1 + param % 3000;
+            (0..n).map(|i| (i % period) as f32).collect()
+        }
+        _ => {
+            let run = 1 + param % 5000;
+            let sign = if seed % 2 == 0 { 1.0 } else { -1.0 };
+            (0..n).map(|i| sign * (i / run) as f32).collect()
+        }
+    }
+}
+
+/// (value bits, index) of every logit, sorted best first: value descending (+0 and -0 equal),
+/// ties by lower index, as a stable descending sort would order them.
+fn reference_pairs(z: &[f32]) -> Vec<(u32, u32)> {
+    let mut pairs: Vec<(f32, u32)> = z.iter().zip(0u32..).map(|(&v, i)| (v, i)).collect();
+    pairs.sort_unstable_by(|a, b| b.0.partial_cmp(&a.0).unwrap().then(a.1.cmp(&b.1)));
+    pairs.into_iter().map(|(v, i)| (v.to_bits(), i)).collect()
+}
+
+/// `select_sorted(z, k)` equals the first `k` of `order` (from [`reference_pairs`]), (value,
+/// index) for (value, index).
+fn check_sorted<const M: usize>(
+    top: &mut TopK<1024, M>,
+    z: &[f32],
+    order: &[(u32, u32)],
+    k: usize,
+    kind: usize,
+) -> Result<(), TestCaseError> {
+    let want = &order[..k];
+    let got: Vec<(u32, u32)> = top
+        .select_sorted(z, k)
+        .unwrap()
+        .iter()
+        .map(|c| (c.value.to_bits(), c.index))
+        .collect();
+    if got != want {
+        let at = got
+            .iter()
+            .zip(want)
+            .position(|(a, b)| a != b)
+            .unwrap_or(got.len().min(want.len()));
+        let show = |v: &[(u32, u32)]| -> Vec<(f32, u32)> {
+            v.iter()
+                .skip(at.saturating_sub(2))
+                .take(5)
+                .map(|&(b, i)| (f32::from_bits(b), i))
+                .collect()
+        };
+        prop_assert!(
+            false,
+            "M = {}, n = {}, k = {}, kind {}: {} selected, first difference at rank {}: got {:?}, want {:?}",
+            M,
+            z.len(),
+            k,
+            kind,
+            got.len(),
+            at,
+            show(&got),
+            show(want)
+        );
+    }
+    Ok(())
+}
+
+/// Chunks of a 4096-entry table for `n` logits (256 each up to 2^20 logits).
+fn default_chunks(n: usize) -> usize {
+    n.div_ceil(256)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(24))]
+
+    /// Thousands of logits in chunks of 256: k on both sides of the streaming ranking's limit
+    /// (32), within the chunk count (the selection) and around it.
+    #[test]
+    fn topk_select_at_realistic_sizes_equals_a_stable_sort(
+        n in 2_000usize..60_000,
+        kind in 0..BIG_KINDS,
+        seed in any::<u64>(),
+        param in 0usize..10_000,
+        picks in [any::<Index>(), any::<Index>(), any::<Index>()],
+        delta in -3i64..=3,
+    ) {
+        let z = big_logits(n, kind, seed, param);
+        let order = reference_pairs(&z);
+        let chunks = default_chunks(n);
+        let ks = [
+            1 + picks[0].index(32),
+            33 + picks[1].index(968),
+            // Strictly between 32 and the chunk count: the chunks are ranked by a selection.
+            if chunks > 34 { 33 + picks[2].index(chunks - 33) } else { 33 },
+            (chunks as i64 + delta).clamp(1, 1000) as usize,
+            32,
+            33,
+            1000,
+        ];
+        let mut top = TopK::<1024, 4096>::new();
+        for k in ks {
+            check_sorted(&mut top, &z, &order, k, kind)?;
+        }
+    }
+
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(16))]
+
+    /// LIBERO's 48 x 48 x 24 = 55_296 translation logits with small chunk tables, whose chunks
+    /// grow: 14 chunks of 4096 (M = 16) and 54 of 1024 (M = 64).
+    #[test]
+    fn topk_select_with_a_small_chunk_table_equals_a_stable_sort(
+        kind in 0..BIG_KINDS,
+        seed in any::<u64>(),
+        param in 0usize..10_000,
+        picks in [any::<Index>(), any::<Index>()],
+        delta in -2i64..=2,
+    ) {
+        let n = 55_296;
+        let z = big_logits(n, kind, seed, param);
+        let order = reference_pairs(&z);
+        let mut m16 = TopK::<1024, 16>::new();
+        for k in [1 + picks[0].index(1000), (14 + delta) as usize, 13, 14, 15, 31, 32, 33, 1000] {
+            check_sorted(&mut m16, &z, &order, k, kind)?;
+        }
+        let mut m64 = TopK::<1024, 64>::new();
+        for k in [33 + picks[1].index(21), (54 + delta) as usize, 32, 53, 54, 100] {
+            check_sorted(&mut m64, &z, &order, k, kind)?;
+        }
+    }
+}
+
+/// A 64^3 grid (262_144 logits, 1024 chunks of 256) of every kind, with k up to the chunk count
+/// and the default capacity.
+#[test]
+fn topk_select_on_a_64_cubed_grid_equals_a_stable_sort() {
+    let n = 64 * 64 * 64;
+    let mut top = Box::new(TopK::<1024, 4096>::new());
+    for kind in 0..BIG_KINDS {
+        let z = big_logits(n, kind, 0x5eed + kind as u64, 1234 + 77 * kind);
+        let order = reference_pairs(&z);
+        for k in [1, 2, 31, 32, 33, 100, 1000, 1023, 1024] {
+            check_sorted(&mut top, &z, &order, k, kind).unwrap();
+        }
     }
 }
 
@@ -706,7 +891,7 @@ fn spec_strategy() -> impl Strategy<Value = HeadSpec> {
                     (false, false) => "xyz".parse().unwrap(),
                 };
                 HeadSpec {
-                    kind: actionmap_core::spec::HeadKind::Heatmap,
+                    kind: HeadKind::Heatmap,
                     layout,
                     norm: (0..layout.dim())
                         .map(|i| AxisNorm::new(-1.0 - i as f32 * 0.1, 1.0 + i as f32).unwrap())
@@ -1024,6 +1209,163 @@ proptest! {
         bad[flip.index(len)] ^= 1 << bit;
         prop_assert!(format::parse(aligned_copy(&bad).bytes()).is_err());
         prop_assert!(format::parse(aligned_copy(&bytes[..cut.index(len)]).bytes()).is_err());
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// regression (L1) head
+// ---------------------------------------------------------------------------------------------
+
+/// [`spec_strategy`]'s heads as OpenVLA-OFT regression heads (no gripper logits).
+fn regression_spec_strategy() -> impl Strategy<Value = HeadSpec> {
+    spec_strategy().prop_map(|mut s| {
+        s.kind = HeadKind::Regression;
+        s.grip_bins = 0;
+        s
+    })
+}
+
+fn regression_params_features(
+    params: impl Strategy<Value = f32> + Clone + 'static,
+    features: impl Strategy<Value = f32> + Clone + 'static,
+) -> impl Strategy<Value = (HeadSpec, Vec<f32>, Vec<f32>)> {
+    regression_spec_strategy().prop_flat_map(move |s| {
+        let n = s.param_count().unwrap();
+        let f = s.feature_len();
+        (
+            Just(s),
+            prop::collection::vec(params.clone(), n),
+            prop::collection::vec(features.clone(), f),
+        )
+    })
+}
+
+/// Reference forward of one slot of a regression head in f64, reading parameters in OFT's
+/// order written out here: `layer_norm1`, `fc1`, the blocks, `layer_norm2`, `fc2`.
+fn ref_forward_regression(s: &HeadSpec, params: &[f32], features: &[f32], t: usize) -> Vec<f64> {
+    let p: Vec<f64> = params.iter().map(|&v| f64::from(v)).collect();
+    let mut at = 0;
+    let mut take = |n: usize| {
+        let v = p[at..at + n].to_vec();
+        at += n;
+        v
+    };
+    let (h, d, dim) = (s.in_dim as usize, s.hidden as usize, s.layout.dim());
+    let embed = if s.input == InputMode::PerObservation {
+        take(s.chunk() * h)
+    } else {
+        vec![]
+    };
+    let (ln1_w, ln1_b) = (take(h), take(h));
+    let (w1, b1) = (take(d * h), take(d));
+    let blocks: Vec<_> = (0..s.blocks)
+        .map(|_| (take(d), take(d), take(d * d), take(d)))
+        .collect();
+    let (ln2_w, ln2_b) = (take(d), take(d));
+    let (w2, b2) = (take(dim * d), take(dim));
+    assert_eq!(at, p.len());
+    let f: Vec<f64> = features.iter().map(|&v| f64::from(v)).collect();
+    let x: Vec<f64> = match s.input {
+        InputMode::PerSlot => f[t * h..(t + 1) * h].to_vec(),
+        InputMode::PerObservation => (0..h).map(|i| f[i] + embed[t * h + i]).collect(),
+    };
+    let mut a = ref_linear(&w1, &b1, &ref_ln(&x, &ln1_w, &ln1_b), true);
+    for (g, b, w, bb) in &blocks {
+        let y = ref_linear(w, bb, &ref_ln(&a, g, b), true);
+        a = a.iter().zip(&y).map(|(a, y)| a + y).collect();
+    }
+    ref_linear(&w2, &b2, &ref_ln(&a, &ln2_w, &ln2_b), false)
+}
+
+fn forward_regression(head: &Head<'_>, features: &[f32]) -> Result<Vec<f32>, Error> {
+    let s = head.spec();
+    let mut scratch = vec![0.0; s.scratch_len()];
+    let mut out = vec![0.0; s.chunk() * s.layout.dim()];
+    head.forward_regression(features, &mut scratch, &mut out)?;
+    Ok(out)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(96))]
+
+    #[test]
+    fn regression_forward_matches_the_reference(
+        (s, params, features) in regression_params_features(-1.0f32..1.0, -2.0f32..2.0),
+    ) {
+        let head = Head::new(s.clone(), &params).unwrap();
+        let out = forward_regression(&head, &features).unwrap();
+        let dim = s.layout.dim();
+        for t in 0..s.chunk() {
+            let want = ref_forward_regression(&s, &params, &features, t);
+            prop_assert_eq!(want.len(), dim);
+            for (i, (a, b)) in out[t * dim..(t + 1) * dim].iter().zip(&want).enumerate() {
+                // LayerNorm over one or two values divides by a tiny variance: scale by the
+                // output's size.
+                prop_assert!((f64::from(*a) - b).abs() <= 1e-4 * (1.0 + b.abs()), "slot {t} output {i}: {a} vs {b}");
+            }
+        }
+        // The heatmap entry point refuses it.
+        let mut t = vec![0.0; s.chunk() * s.trans_bins()];
+        let mut r = vec![0.0; s.chunk() * s.rot_bins()];
+        let refused = head.forward(&features, &mut vec![0.0; s.scratch_len()], LogitsMut { trans: &mut t, rot: &mut r, grip: &mut [] });
+        prop_assert!(matches!(refused, Err(Error::Shape { .. })), "{refused:?}");
+    }
+
+    #[test]
+    fn regression_forward_and_decode_on_wild_floats(
+        (s, params, features) in regression_params_features(wild(), wild()),
+    ) {
+        let head = Head::new(s.clone(), &params).unwrap();
+        let out = match (first_non_finite(&features), forward_regression(&head, &features)) {
+            (Some(index), r) => {
+                prop_assert_eq!(r, Err(Error::NonFinite { what: What::Features, index }));
+                return Ok(());
+            }
+            (None, r) => r.unwrap(),
+        };
+        let dim = s.layout.dim();
+        for row in out.chunks_exact(dim) {
+            match (first_non_finite(row), s.decode_regression(row)) {
+                (Some(index), r) => prop_assert_eq!(r, Err(Error::NonFinite { what: What::Output, index })),
+                (None, Ok(a)) => {
+                    // Every dimension denormalized by its stats, the gripper thresholded raw.
+                    let g = s.layout.grip();
+                    for (d, (&v, &u)) in a.as_slice().iter().zip(row).enumerate() {
+                        if Some(d) == g {
+                            let r = a.gripper.unwrap();
+                            prop_assert_eq!(r.closed, s.gripper.label(u));
+                            prop_assert_eq!(v, if r.closed { s.gripper.close } else { s.gripper.open });
+                            prop_assert!((0.0..=1.0).contains(&r.p_close), "{r:?}");
+                        } else {
+                            prop_assert_eq!(v.to_bits(), s.norm[d].denormalize(u).to_bits());
+                        }
+                    }
+                    prop_assert_eq!(a.gripper.is_some(), g.is_some());
+                }
+                (None, Err(e)) => prop_assert!(false, "finite output gave {e}"),
+            }
+        }
+    }
+
+    #[test]
+    fn regression_weights_file_round_trips(
+        (s, params, _) in regression_params_features(proptest::num::f32::ANY, Just(0.0f32)),
+        flip in any::<Index>(),
+        bit in 0u8..8,
+    ) {
+        let len = format::encoded_len(&s).unwrap();
+        let mut bytes: Vec<u8> = vec![0; len];
+        prop_assert_eq!(format::encode_into(&s, &params, &mut bytes), Ok(len));
+        let aligned = aligned_copy(&bytes);
+        let file = format::parse(aligned.bytes()).unwrap();
+        prop_assert_eq!(&file.spec, &s);
+        prop_assert_eq!(file.spec.kind, HeadKind::Regression);
+        for (a, b) in file.params.iter().zip(&params) {
+            prop_assert_eq!(a.to_bits(), b.to_bits());
+        }
+        let mut bad = bytes.clone();
+        bad[flip.index(len)] ^= 1 << bit;
+        prop_assert!(format::parse(aligned_copy(&bad).bytes()).is_err());
     }
 }
 

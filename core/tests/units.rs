@@ -14,7 +14,7 @@ use actionmap_core::error::What;
 use actionmap_core::format::{self, MAGIC, PAYLOAD_ALIGN, PREAMBLE, VERSION};
 use actionmap_core::math::Exp;
 use actionmap_core::norm::quantile_sorted;
-use actionmap_core::spec::{Kind, Param};
+use actionmap_core::spec::{HeadKind, Kind, Param};
 use actionmap_core::topk::{argmax, TopK};
 use actionmap_core::{
     loss, ActionLayout, Axis, AxisNorm, Blob, Decoder, Error, FixedGrid, Grid3, GripperMap, Head,
@@ -639,13 +639,13 @@ fn topk_decoder_values() {
         [0.397_307_8, 0.628_531_7, 0.794_615_6],
         1e-6,
     );
-    // Fast exp: within micromath's ~1e-3 relative error of the exact result.
+    // Fast exp: math::exp_fast is within 1 ulp of libm's expf, so the point is the exact
+    // decoder's to a few ulps.
     let d: Decoder = "topk:3:1.0:fast".parse().unwrap();
-    close3(
-        d.decode(&g, &z, &mut s).unwrap(),
-        [0.397_307_8, 0.628_531_7, 0.794_615_6],
-        5e-3,
-    );
+    let fast = d.decode(&g, &z, &mut s).unwrap();
+    close3(fast, [0.397_307_8, 0.628_531_7, 0.794_615_6], 1e-6);
+    let exact = "topk:3:1.0".parse::<Decoder>().unwrap();
+    close3(fast, exact.decode(&g, &z, &mut s).unwrap(), 3e-7);
     // k = 1 is the argmax.
     let d: Decoder = "topk:1".parse().unwrap();
     assert_eq!(d.decode(&g, &z, &mut s).unwrap(), [1.0, 1.0, 2.0]);
@@ -711,13 +711,13 @@ fn softargmax_decoder_values() {
         [0.0, 0.5, 0.0],
         1e-6,
     );
-    // Fast exp agrees to micromath's accuracy.
+    // Fast exp (math::exp_fast, within 1 ulp of libm's expf): the exact decoder's point to a
+    // few ulps.
     let d: Decoder = "softargmax:0.5:fast".parse().unwrap();
-    close3(
-        d.decode(&g, &z, &mut s).unwrap(),
-        [0.007_528_431, 0.528_109_55, 0.121_026_78],
-        5e-3,
-    );
+    let fast = d.decode(&g, &z, &mut s).unwrap();
+    close3(fast, [0.007_528_431, 0.528_109_55, 0.121_026_78], 2e-5);
+    let exact = "softargmax:0.5".parse::<Decoder>().unwrap();
+    close3(fast, exact.decode(&g, &z, &mut s).unwrap(), 3e-7);
 }
 
 #[test]
@@ -1396,7 +1396,7 @@ fn gripper_label_and_maps() {
 /// rot: periodic -1..1 in 5 bins -> -1, -0.5, 0, 0.5, 1.
 fn spec7() -> HeadSpec {
     HeadSpec {
-        kind: actionmap_core::spec::HeadKind::Heatmap,
+        kind: HeadKind::Heatmap,
         layout: ActionLayout::XYZ_RPY_G,
         norm: [
             AxisNorm::new(-0.5, 1.5).unwrap(),
@@ -1784,7 +1784,7 @@ fn spec4_normalize_target_decode() {
 /// one gripper logit: 39 parameters.
 fn tiny_spec(input: InputMode) -> HeadSpec {
     HeadSpec {
-        kind: actionmap_core::spec::HeadKind::Heatmap,
+        kind: HeadKind::Heatmap,
         layout: ActionLayout::XYZ_G,
         norm: core::iter::repeat_n(AxisNorm::IDENTITY, 4).collect(),
         trans_grid: Grid3::cube(ax(-1.0, 1.0, 1), [2, 1, 1]).unwrap(),
@@ -2571,26 +2571,27 @@ fn topk_select_hand_cases() {
         top.select(&[1.0, f32::NAN], 1),
         Err(Error::NonFinite { index: 1, .. })
     ));
-    // Ties across chunks of 64: 200 zeros with a 1 at 150 -> [150, 0, 1, 2].
-    let mut z = vec![0.0f32; 200];
-    z[150] = 1.0;
+    // Ties across chunks of 256: 1000 zeros (four chunks) with a 1 at 700 (the third) ->
+    // [700, 0, 1, 2]: the zeros of the first chunk beat the equal ones of the third.
+    let mut z = vec![0.0f32; 1000];
+    z[700] = 1.0;
     let idx: Vec<u32> = top
         .select_sorted(&z, 4)
         .unwrap()
         .iter()
         .map(|c| c.index)
         .collect();
-    assert_eq!(idx, [150, 0, 1, 2]);
-    // Ascending ramp of 300: the last four, best first.
-    let z: Vec<f32> = (0..300).map(|i| i as f32).collect();
+    assert_eq!(idx, [700, 0, 1, 2]);
+    // Ascending ramp of 600 (chunks 0..256, 256..512, 512..600): the last four, best first.
+    let z: Vec<f32> = (0..600).map(|i| i as f32).collect();
     let idx: Vec<u32> = top
         .select_sorted(&z, 4)
         .unwrap()
         .iter()
         .map(|c| c.index)
         .collect();
-    assert_eq!(idx, [299, 298, 297, 296]);
-    assert_eq!(argmax(&z), Ok(299));
+    assert_eq!(idx, [599, 598, 597, 596]);
+    assert_eq!(argmax(&z), Ok(599));
     assert!(argmax(&[]).is_err());
     assert!(matches!(
         argmax(&[0.0, f32::INFINITY]),
@@ -2632,7 +2633,13 @@ fn math_kernels() {
     close(math::sigmoid(2.0), 0.880_797_1, 1e-7);
     assert_eq!(math::sigmoid(-1e30), 0.0);
     assert_eq!(math::sigmoid(1e30), 1.0);
-    close(Exp::Fast.exp(1.5), 1.5f32.exp(), 5e-3 * 1.5f32.exp());
+    // exp_fast is within 1 ulp (1.2e-7 relative) of libm's expf (see
+    // exp_fast_is_within_one_ulp_of_libm).
+    close(
+        Exp::Fast.exp(1.5),
+        libm::expf(1.5),
+        1.2e-7 * libm::expf(1.5),
+    );
     assert_eq!(Exp::Fast.exp(f32::NEG_INFINITY), 0.0);
     assert_eq!(Exp::Exact.exp(0.0), 1.0);
 }
@@ -2672,4 +2679,732 @@ fn error_display_messages() {
         Axis::new(1.0, -1.0, 8).unwrap_err().to_string(),
         "invalid grid axis: lo 1 must be below hi -1 and n 8 in 1..=256"
     );
+}
+
+// ---------------------------------------------------------------------------------------------
+// regression (L1) head
+// ---------------------------------------------------------------------------------------------
+
+/// The tiny regression head (OpenVLA-OFT's L1 head): xyz g, T = 2, in 3, hidden 3, 2 blocks, no
+/// gripper logits (the gripper is regressed raw), quantile stats on x, y, z. 76 parameters with
+/// per-slot input, 82 with per-observation input.
+fn tiny_reg_spec(input: InputMode) -> HeadSpec {
+    let mut s = tiny_spec(input);
+    s.kind = HeadKind::Regression;
+    s.grip_bins = 0;
+    s.hidden = 3;
+    s.blocks = 2;
+    s.norm = [
+        AxisNorm::new(-0.5, 1.5).unwrap(),
+        AxisNorm::new(-1.0, 1.0).unwrap(),
+        AxisNorm::new(0.0, 2.0).unwrap(),
+        AxisNorm::IDENTITY,
+    ]
+    .into_iter()
+    .collect();
+    s
+}
+
+/// Hand-written reference forward of one slot of a regression head, in f64: reads the
+/// parameters in OFT's order written out here (`layer_norm1`, `fc1`, blocks, `layer_norm2`,
+/// `fc2`), not through `HeadSpec::tensors`. Returns the normalized action.
+fn ref_forward_regression(s: &HeadSpec, params: &[f32], features: &[f32], t: usize) -> Vec<f64> {
+    let p: Vec<f64> = params.iter().map(|&v| f64::from(v)).collect();
+    let mut at = 0;
+    let mut take = |n: usize| {
+        let v = p[at..at + n].to_vec();
+        at += n;
+        v
+    };
+    let (h, d, dim) = (s.in_dim as usize, s.hidden as usize, s.layout.dim());
+    let embed = if s.input == InputMode::PerObservation {
+        take(s.chunk() * h)
+    } else {
+        vec![]
+    };
+    let (ln1_w, ln1_b) = (take(h), take(h));
+    let (fc1_w, fc1_b) = (take(d * h), take(d));
+    let blocks: Vec<_> = (0..s.blocks)
+        .map(|_| (take(d), take(d), take(d * d), take(d)))
+        .collect();
+    let (ln2_w, ln2_b) = (take(d), take(d));
+    let (fc2_w, fc2_b) = (take(dim * d), take(dim));
+    assert_eq!(at, p.len(), "reference read every parameter");
+    let f: Vec<f64> = features.iter().map(|&v| f64::from(v)).collect();
+    let x: Vec<f64> = match s.input {
+        InputMode::PerSlot => f[t * h..(t + 1) * h].to_vec(),
+        InputMode::PerObservation => (0..h).map(|i| f[i] + embed[t * h + i]).collect(),
+    };
+    let mut a = ref_linear(&fc1_w, &fc1_b, &ref_ln(&x, &ln1_w, &ln1_b), true);
+    for (g, b, w, bb) in &blocks {
+        let y = ref_linear(w, bb, &ref_ln(&a, g, b), true);
+        a = a.iter().zip(&y).map(|(a, y)| a + y).collect();
+    }
+    ref_linear(&fc2_w, &fc2_b, &ref_ln(&a, &ln2_w, &ln2_b), false)
+}
+
+/// tiny_params, with slot embeddings that differ in shape (LayerNorm removes tiny_params'
+/// constant difference between rows).
+fn tiny_reg_params(s: &HeadSpec) -> Vec<f32> {
+    let mut params = tiny_params(s.param_count().unwrap());
+    if s.input == InputMode::PerObservation {
+        let n = s.chunk() * s.in_dim as usize;
+        for (i, p) in params[..n].iter_mut().enumerate() {
+            *p = (1.3 * i as f32).sin();
+        }
+    }
+    params
+}
+
+fn run_regression(head: &Head<'_>, features: &[f32]) -> Vec<f32> {
+    let s = head.spec();
+    let mut scratch = vec![0.0; s.scratch_len()];
+    let mut out = vec![0.0; s.chunk() * s.layout.dim()];
+    head.forward_regression(features, &mut scratch, &mut out)
+        .unwrap();
+    out
+}
+
+#[test]
+fn regression_tensors_have_oft_names_shapes_and_offsets() {
+    // example() as a regression head: in 8, hidden 16, 2 blocks, D = 4.
+    let mut spec = HeadSpec::example().unwrap();
+    spec.kind = HeadKind::Regression;
+    spec.grip_bins = 0;
+    spec.validate().unwrap();
+    let t = spec.tensors().unwrap();
+    let expected: [(&str, &[usize]); 16] = [
+        ("model.layer_norm1.weight", &[8]),
+        ("model.layer_norm1.bias", &[8]),
+        ("model.fc1.weight", &[16, 8]),
+        ("model.fc1.bias", &[16]),
+        ("model.mlp_resnet_blocks.0.ffn.0.weight", &[16]),
+        ("model.mlp_resnet_blocks.0.ffn.0.bias", &[16]),
+        ("model.mlp_resnet_blocks.0.ffn.1.weight", &[16, 16]),
+        ("model.mlp_resnet_blocks.0.ffn.1.bias", &[16]),
+        ("model.mlp_resnet_blocks.1.ffn.0.weight", &[16]),
+        ("model.mlp_resnet_blocks.1.ffn.0.bias", &[16]),
+        ("model.mlp_resnet_blocks.1.ffn.1.weight", &[16, 16]),
+        ("model.mlp_resnet_blocks.1.ffn.1.bias", &[16]),
+        ("model.layer_norm2.weight", &[16]),
+        ("model.layer_norm2.bias", &[16]),
+        ("model.fc2.weight", &[4, 16]),
+        ("model.fc2.bias", &[4]),
+    ];
+    // Offsets by hand: the trunk's are the heatmap head's (0 .. 752), then 768, 784, 800, 864;
+    // total 868.
+    let offsets = [
+        0, 8, 16, 144, 160, 176, 192, 448, 464, 480, 496, 752, 768, 784, 800, 864,
+    ];
+    assert_eq!(t.len(), expected.len());
+    for ((ts, (name, dims)), off) in t.iter().zip(expected).zip(offsets) {
+        assert_eq!(ts.to_string(), name);
+        assert_eq!(ts.dims(), dims, "{name}");
+        assert_eq!(ts.offset, off, "{name}");
+        assert_eq!(ts.len(), dims.iter().product::<usize>());
+        assert_eq!(ts.head, HeadKind::Regression);
+    }
+    assert_eq!(spec.param_count().unwrap(), 868);
+    assert_eq!(
+        (t[12].param, t[12].kind, t[14].param, t[15].kind),
+        (Param::OutNorm, Kind::Weight, Param::Out, Kind::Bias)
+    );
+    assert_eq!(
+        (t[2].param, t[6].param),
+        (Param::InProj, Param::BlockLinear(0))
+    );
+    // The same trunk in a heatmap head keeps the heatmap names.
+    let heat = HeadSpec::example().unwrap().tensors().unwrap();
+    assert_eq!(heat[2].to_string(), "trunk.1.weight");
+    assert_eq!(heat[6].to_string(), "trunk.3.ffn.1.weight");
+    // The heatmap branches do not exist: neither the grid nor the branch widths change the
+    // count, and trans_hidden is not checked.
+    let mut other = spec.clone();
+    other.trans_grid = Grid3::cube(Axis::padded(0.2, 1).unwrap(), [16, 16, 16]).unwrap();
+    other.trans_hidden = 0;
+    assert!(other.validate().is_ok());
+    assert_eq!(other.param_count().unwrap(), 868);
+
+    // 7-D, per observation: slot_embed first, fc2 is [7, hidden].
+    let mut s7 = spec7();
+    s7.kind = HeadKind::Regression;
+    s7.grip_bins = 0;
+    s7.input = InputMode::PerObservation;
+    let names: Vec<(String, Vec<usize>, usize)> = s7
+        .tensors()
+        .unwrap()
+        .iter()
+        .map(|t| (t.to_string(), t.dims().to_vec(), t.offset))
+        .collect();
+    let want: Vec<(&str, Vec<usize>)> = vec![
+        ("slot_embed.weight", vec![2, 4]),
+        ("model.layer_norm1.weight", vec![4]),
+        ("model.layer_norm1.bias", vec![4]),
+        ("model.fc1.weight", vec![3, 4]),
+        ("model.fc1.bias", vec![3]),
+        ("model.mlp_resnet_blocks.0.ffn.0.weight", vec![3]),
+        ("model.mlp_resnet_blocks.0.ffn.0.bias", vec![3]),
+        ("model.mlp_resnet_blocks.0.ffn.1.weight", vec![3, 3]),
+        ("model.mlp_resnet_blocks.0.ffn.1.bias", vec![3]),
+        ("model.layer_norm2.weight", vec![3]),
+        ("model.layer_norm2.bias", vec![3]),
+        ("model.fc2.weight", vec![7, 3]),
+        ("model.fc2.bias", vec![7]),
+    ];
+    assert_eq!(names.len(), want.len());
+    let mut off = 0;
+    for ((n, d, o), (wn, wd)) in names.iter().zip(&want) {
+        assert_eq!((n.as_str(), d), (*wn, wd));
+        assert_eq!(*o, off, "{n}");
+        off += wd.iter().product::<usize>();
+    }
+    // slot 8 + LN 8 + fc1 15 + block 18 + LN 6 + fc2 28 = 83
+    assert_eq!(off, 83);
+    assert_eq!(s7.param_count().unwrap(), 83);
+}
+
+#[test]
+fn regression_spec_validation() {
+    let s = tiny_reg_spec(InputMode::PerSlot);
+    assert!(s.validate().is_ok());
+    assert!(tiny_reg_spec(InputMode::PerObservation).validate().is_ok());
+    // The gripper is regressed: no gripper logits.
+    for bins in [1, 2] {
+        let mut bad = s.clone();
+        bad.grip_bins = bins;
+        assert_eq!(
+            bad.validate(),
+            Err(Error::Shape {
+                what: "gripper outputs vs layout"
+            }),
+            "grip_bins {bins}"
+        );
+        assert!(Head::new(bad, &tiny_params(76)).is_err());
+    }
+    // Without a gripper in the layout, still none.
+    let mut xyz = s.clone();
+    xyz.layout = "xyz".parse().unwrap();
+    xyz.norm.pop();
+    assert!(xyz.validate().is_ok());
+    xyz.grip_bins = 1;
+    assert!(matches!(xyz.validate(), Err(Error::Shape { .. })));
+    // A heatmap head with the same fields needs its gripper logit and branch width.
+    let mut heat = s.clone();
+    heat.kind = HeadKind::Heatmap;
+    assert!(matches!(heat.validate(), Err(Error::Shape { .. })));
+    heat.grip_bins = 1;
+    assert!(heat.validate().is_ok());
+    heat.trans_hidden = 0;
+    assert!(matches!(
+        heat.validate(),
+        Err(Error::TooLarge {
+            what: "trans_hidden",
+            ..
+        })
+    ));
+    // Branch widths are not checked for a regression head, the trunk's are.
+    let mut r = s.clone();
+    r.trans_hidden = 0;
+    r.rot_hidden = 0;
+    assert!(r.validate().is_ok());
+    let mut r = s.clone();
+    r.hidden = 0;
+    assert!(matches!(
+        r.validate(),
+        Err(Error::TooLarge { what: "hidden", .. })
+    ));
+    let mut r = s.clone();
+    r.in_dim = 0;
+    assert!(matches!(
+        r.validate(),
+        Err(Error::TooLarge { what: "in_dim", .. })
+    ));
+    // The layout's rotation still needs a rotation grid, and the stats one entry per dim.
+    let mut r7 = spec7();
+    r7.kind = HeadKind::Regression;
+    r7.grip_bins = 0;
+    assert!(r7.validate().is_ok());
+    r7.rot_grid = None;
+    assert!(matches!(r7.validate(), Err(Error::Shape { .. })));
+    let mut r = s.clone();
+    r.norm.pop();
+    assert!(matches!(r.validate(), Err(Error::Shape { .. })));
+}
+
+#[test]
+fn regression_forward_matches_hand_values_and_reference() {
+    // python one-off (f64): LN -> Linear -> ReLU -> 2 x (x + ReLU(Linear(LN(x)))) -> LN ->
+    // Linear, with the tiny_params / tiny_features formulas and sin(1.3 i) slot embeddings.
+    let hand: [(InputMode, usize, [f32; 8]); 2] = [
+        (
+            InputMode::PerSlot,
+            76,
+            [
+                -0.043_734_388,
+                0.413_182_3,
+                1.802_334_7,
+                1.191_487_2,
+                0.119_869_16,
+                0.371_921_24,
+                1.805_297_3,
+                1.238_673_3,
+            ],
+        ),
+        (
+            InputMode::PerObservation,
+            82,
+            [
+                1.344_263_3,
+                2.428_090_8,
+                -0.440_340_33,
+                -0.065_037_56,
+                1.290_148_5,
+                2.403_458_6,
+                -0.387_608_6,
+                0.008_443_003,
+            ],
+        ),
+    ];
+    for (input, n, want) in hand {
+        let s = tiny_reg_spec(input);
+        assert_eq!(s.param_count().unwrap(), n);
+        let params = tiny_reg_params(&s);
+        let features = tiny_features(s.feature_len());
+        let head = Head::new(s.clone(), &params).unwrap();
+        let out = run_regression(&head, &features);
+        close_slice(&out, &want, 1e-5);
+        for slot in 0..2 {
+            let r = ref_forward_regression(&s, &params, &features, slot);
+            for (a, b) in out[slot * 4..slot * 4 + 4].iter().zip(&r) {
+                close(*a, *b as f32, 1e-5);
+            }
+        }
+        // The tensors it reads are the ones named in the spec; the heatmap ones are absent.
+        assert_eq!(head.tensor(Param::Out, Kind::Bias), &params[n - 4..]);
+        assert_eq!(
+            head.tensor(Param::Out, Kind::Weight),
+            &params[n - 16..n - 4]
+        );
+        assert_eq!(
+            head.tensor(Param::OutNorm, Kind::Weight),
+            &params[n - 22..n - 19]
+        );
+        assert!(head.tensor(Param::TransOut, Kind::Weight).is_empty());
+        assert!(head.tensor(Param::Grip, Kind::Bias).is_empty());
+    }
+}
+
+#[test]
+fn regression_forward_checks_inputs() {
+    let s = tiny_reg_spec(InputMode::PerSlot);
+    let params = tiny_reg_params(&s);
+    let features = tiny_features(s.feature_len());
+    let head = Head::new(s.clone(), &params).unwrap();
+    let mut sc = vec![0.0; s.scratch_len()];
+    let mut out = vec![0.0; 8];
+    assert_eq!(
+        head.forward_regression(&features, &mut sc, &mut out[..7]),
+        Err(Error::Length {
+            what: What::Output,
+            expected: 8,
+            actual: 7
+        })
+    );
+    assert_eq!(
+        head.forward_regression(&features[..5], &mut sc, &mut out),
+        Err(Error::Length {
+            what: What::Features,
+            expected: 6,
+            actual: 5
+        })
+    );
+    assert!(matches!(
+        head.forward_regression(&features, &mut vec![0.0; s.scratch_len() + 1], &mut out),
+        Err(Error::Length {
+            what: What::Scratch,
+            ..
+        })
+    ));
+    // The second slot's feature index is reported in the whole feature slice.
+    let mut nan = features.clone();
+    nan[4] = f32::INFINITY;
+    assert_eq!(
+        head.forward_regression(&nan, &mut sc, &mut out),
+        Err(Error::NonFinite {
+            what: What::Features,
+            index: 4
+        })
+    );
+    assert_eq!(
+        Head::new(s.clone(), &params[..75]).map(|_| ()),
+        Err(Error::Length {
+            what: What::Payload,
+            expected: 76,
+            actual: 75
+        })
+    );
+}
+
+#[test]
+fn regression_and_heatmap_forwards_refuse_the_other_kind() {
+    let s = tiny_reg_spec(InputMode::PerSlot);
+    let params = tiny_reg_params(&s);
+    let features = tiny_features(s.feature_len());
+    let head = Head::new(s.clone(), &params).unwrap();
+    let mut sc = vec![0.0; s.scratch_len()];
+    // Buffers sized for the spec's (unused) translation grid: the kind is what is refused.
+    let mut t = vec![7.0; s.chunk() * s.trans_bins()];
+    let refused = Err(Error::Shape {
+        what: "a regression head has no heatmaps: use forward_regression",
+    });
+    let r = head.forward(
+        &features,
+        &mut sc,
+        LogitsMut {
+            trans: &mut t,
+            rot: &mut [],
+            grip: &mut [],
+        },
+    );
+    assert_eq!(r, refused);
+    let r = head.forward_slot(
+        0,
+        &features,
+        &mut sc,
+        LogitsMut {
+            trans: &mut t[..s.trans_bins()],
+            rot: &mut [],
+            grip: &mut [],
+        },
+    );
+    assert_eq!(r, refused);
+    assert!(t.iter().all(|&v| v == 7.0), "nothing written");
+
+    let h = tiny_spec(InputMode::PerSlot);
+    let hp = tiny_params(h.param_count().unwrap());
+    let heat = Head::new(h.clone(), &hp).unwrap();
+    let mut out = vec![7.0; h.chunk() * h.layout.dim()];
+    assert_eq!(
+        heat.forward_regression(&features, &mut vec![0.0; h.scratch_len()], &mut out),
+        Err(Error::Shape {
+            what: "a heatmap head has no regression output: use forward"
+        })
+    );
+    assert!(out.iter().all(|&v| v == 7.0), "nothing written");
+}
+
+#[test]
+fn decode_regression_values_and_errors() {
+    let s = tiny_reg_spec(InputMode::PerSlot);
+    // a = 0.5 (u + 1)(q99 - q01) + q01: x 0.5 * 1.6 * 2 - 0.5 = 1.1, y -1, z 0.5 * 2.2 * 2 = 2.2
+    // (outside the stats: not clamped); the gripper 0.3 > midpoint 0 -> closed -> 1, with
+    // p_close = (0.3 - open) / (close - open) = 1.3 / 2 = 0.65.
+    let a = s.decode_regression(&[0.6, -1.0, 1.2, 0.3]).unwrap();
+    close_slice(a.as_slice(), &[1.1, -1.0, 2.2, 1.0], 1e-6);
+    let g = a.gripper.unwrap();
+    assert!(g.closed);
+    assert_eq!(g.value, 1.0);
+    close(g.p_close, 0.65, 1e-6);
+    // -0.2: open -> -1, p_close 0.4; exactly at the midpoint: open, 0.5; beyond the map:
+    // p_close clamped to 0 and 1.
+    for (raw, closed, p) in [
+        (-0.2f32, false, 0.4f32),
+        (0.0, false, 0.5),
+        (1e-6, true, 0.500_000_5),
+        (5.0, true, 1.0),
+        (-7.0, false, 0.0),
+    ] {
+        let a = s.decode_regression(&[0.0, 0.0, 0.0, raw]).unwrap();
+        let g = a.gripper.unwrap();
+        assert_eq!(g.closed, closed, "{raw}");
+        assert_eq!(a.as_slice()[3], if closed { 1.0 } else { -1.0 }, "{raw}");
+        close(g.p_close, p, 1e-6);
+        // u = 0 is the middle of each range: 0.5, 0, 1.
+        close_slice(&a.as_slice()[..3], &[0.5, 0.0, 1.0], 1e-6);
+    }
+    // The gripper is thresholded raw: its stats entry is not applied (denormalized with
+    // [0, 1], -0.2 would become 0.4 and read closed).
+    let mut gs = s.clone();
+    gs.norm[3] = AxisNorm::new(0.0, 1.0).unwrap();
+    let g = gs.decode_regression(&[0.0, 0.0, 0.0, -0.2]).unwrap();
+    assert_eq!(g.as_slice()[3], -1.0);
+    assert!(!g.gripper.unwrap().closed);
+    // OFT's inverted map (open 1, close 0): closed below 0.5; p_close = (raw - 1) / (0 - 1).
+    let mut inv = s.clone();
+    inv.gripper = GripperMap {
+        open: 1.0,
+        close: 0.0,
+    };
+    let g = inv.decode_regression(&[0.0, 0.0, 0.0, 0.2]).unwrap();
+    assert_eq!(g.as_slice()[3], 0.0);
+    assert!(g.gripper.unwrap().closed);
+    close(g.gripper.unwrap().p_close, 0.8, 1e-6);
+    let g = inv.decode_regression(&[0.0, 0.0, 0.0, 0.9]).unwrap();
+    assert_eq!(g.as_slice()[3], 1.0);
+    assert!(!g.gripper.unwrap().closed);
+    close(g.gripper.unwrap().p_close, 0.1, 1e-6);
+    // 7-D: rotation is denormalized linearly (no wrap), the gripper read from dim 6.
+    // roll 0.5 * 1.5 * 0.4 - 0.2 = 0.1, pitch 0.5 * 0 * 0.4 - 0.1 = -0.1, yaw 0.5 * 3 * 6 - 3 = 6.
+    let mut r7 = spec7();
+    r7.kind = HeadKind::Regression;
+    r7.grip_bins = 0;
+    let a = r7
+        .decode_regression(&[0.6, -1.0, 1.2, 0.5, -1.0, 2.0, -0.9])
+        .unwrap();
+    close_slice(a.as_slice(), &[1.1, -1.0, 2.2, 0.1, -0.1, 6.0, -1.0], 1e-6);
+    close(a.gripper.unwrap().p_close, 0.05, 1e-6);
+    // No gripper in the layout: no readout.
+    let mut xyz = s.clone();
+    xyz.layout = "xyz".parse().unwrap();
+    xyz.norm.pop();
+    let a = xyz.decode_regression(&[-1.0, 1.0, 0.0]).unwrap();
+    close_slice(a.as_slice(), &[-0.5, 1.0, 1.0], 1e-6);
+    assert!(a.gripper.is_none());
+    // Errors.
+    for bad in [&[0.0f32; 3][..], &[0.0; 5][..], &[][..]] {
+        assert_eq!(
+            s.decode_regression(bad),
+            Err(Error::Length {
+                what: What::Output,
+                expected: 4,
+                actual: bad.len()
+            })
+        );
+    }
+    for (at, v) in [(0, f32::NAN), (2, f32::INFINITY), (3, f32::NAN)] {
+        let mut out = [0.1f32; 4];
+        out[at] = v;
+        assert_eq!(
+            s.decode_regression(&out),
+            Err(Error::NonFinite {
+                what: What::Output,
+                index: at
+            })
+        );
+    }
+    // forward_regression then decode_regression, slot by slot.
+    let params = tiny_reg_params(&s);
+    let head = Head::new(s.clone(), &params).unwrap();
+    let out = run_regression(&head, &tiny_features(6));
+    for row in out.chunks_exact(4) {
+        let a = s.decode_regression(row).unwrap();
+        for ((v, &u), n) in a.as_slice().iter().zip(row).zip(&s.norm).take(3) {
+            close(*v, n.denormalize(u), 1e-6);
+        }
+        assert_eq!(a.gripper.unwrap().closed, row[3] > 0.0);
+    }
+}
+
+#[test]
+fn regression_weights_file_round_trip() {
+    for s in [
+        tiny_reg_spec(InputMode::PerSlot),
+        tiny_reg_spec(InputMode::PerObservation),
+    ] {
+        let params = tiny_reg_params(&s);
+        let bytes = encoded(&s, &params);
+        let placed = Placed::new(&bytes, 0);
+        let file = format::parse(placed.bytes()).unwrap();
+        assert_eq!(file.spec.kind, HeadKind::Regression);
+        assert_eq!((&file.spec, file.params), (&s, &params[..]));
+        // From the file, the same forward pass.
+        let a = Head::from_bytes(placed.bytes()).unwrap();
+        let b = Head::new(s.clone(), &params).unwrap();
+        let f = tiny_features(s.feature_len());
+        assert_eq!(run_regression(&a, &f), run_regression(&b, &f));
+        // The kind is the header's first field (a postcard varint, 1 = Regression). Relabelled
+        // as a heatmap head, sealed, the spec no longer validates (no gripper logit).
+        let header_len = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+        assert!(header_len > 0);
+        assert_eq!(bytes[PREAMBLE], 1);
+        let mut b = bytes.clone();
+        b[PREAMBLE] = 0;
+        reseal(&mut b);
+        let p = Placed::new(&b, 0);
+        assert_eq!(
+            format::parse(p.bytes()),
+            Err(Error::Shape {
+                what: "gripper outputs vs layout"
+            })
+        );
+        // Any flipped payload byte is caught by the checksum.
+        let mut b = bytes.clone();
+        let last = b.len() - 1;
+        b[last] ^= 0x40;
+        let p = Placed::new(&b, 0);
+        assert!(matches!(
+            format::parse(p.bytes()),
+            Err(Error::Checksum { .. })
+        ));
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// L1 gradient, shifted dot, huge logits, fast exp
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn l1_gradient_values() {
+    for (p, t, g) in [
+        (0.5f32, 0.2f32, 1.0f32),
+        (0.2, 0.5, -1.0),
+        (0.3, 0.3, 0.0),
+        (-0.0, 0.0, 0.0),
+        (f32::from_bits(1), 0.0, 1.0),
+        (-3e38, 3e38, -1.0),
+        (1e30, -1e30, 1.0),
+    ] {
+        assert_eq!(loss::l1_grad(p, t), g, "({p}, {t})");
+    }
+    // It is the derivative of l1 times the dimension: central differences away from the kinks.
+    let pred = [0.5f32, -0.25, 1.0, 0.1];
+    let target = [0.0f32, 0.0, 2.0, 0.4];
+    close(
+        loss::l1(&pred, &target),
+        (0.5 + 0.25 + 1.0 + 0.3) / 4.0,
+        1e-7,
+    );
+    let h = 1e-2f32;
+    for i in 0..4 {
+        let (mut a, mut b) = (pred, pred);
+        a[i] += h;
+        b[i] -= h;
+        let fd = (loss::l1(&a, &target) - loss::l1(&b, &target)) / (2.0 * h);
+        close(fd, loss::l1_grad(pred[i], target[i]) / 4.0, 1e-4);
+    }
+}
+
+#[test]
+fn blob_dot_shifted_values() {
+    let g = grid_322();
+    let q = Blob::new(&g, [0.2, 0.3, -0.4], 0.5).unwrap();
+    let z: Vec<f32> = (0..12).map(|i| 0.1 * i as f32 - 0.5).collect();
+    // sum q (z - 0.6) = 0.0365188552 - 0.6 = -0.5634811448 (python): q sums to 1.
+    close(q.dot_shifted(&z, 0.6).unwrap(), -0.563_481_14, 1e-6);
+    assert_eq!(q.dot_shifted(&z, 0.0).unwrap(), q.dot(&z).unwrap());
+    close(q.dot_shifted(&z, -2.0).unwrap(), 2.036_518_9, 1e-6);
+    // Huge logits: 3e38 everywhere but a 0 at flat 4 (q = 0.48674673, python):
+    // sum q (z - 3e38) = -3e38 * q_4 = -1.4602402e38.
+    let mut big = [3e38f32; 12];
+    big[4] = 0.0;
+    let d = q.dot_shifted(&big, 3e38).unwrap();
+    close(d / 1e38, -1.460_240_2, 1e-6);
+    assert_eq!(q.dot_shifted(&[3e38; 12], 3e38).unwrap(), 0.0);
+    assert_eq!(
+        q.dot_shifted(&z[..11], 0.0),
+        Err(Error::Length {
+            what: What::Target,
+            expected: 12,
+            actual: 11
+        })
+    );
+}
+
+#[test]
+fn soft_cross_entropy_is_exact_for_huge_finite_logits() {
+    let g = grid_322();
+    let q = Blob::new(&g, [0.2, 0.3, -0.4], 0.5).unwrap();
+    // Offsets in multiples of 1/8: exact next to +-2^20 (ulp 1/8). CE(o) = 2.4582874739
+    // (python); the softmax is shift invariant, so c + o gives the same loss.
+    let o: Vec<f32> = (0..12).map(|i| ((i * 7) % 11) as f32 / 8.0 - 0.5).collect();
+    let base = loss::soft_cross_entropy(&o, &q).unwrap();
+    close(base, 2.458_287_5, 2e-6);
+    for c in [1_048_576.0f32, -1_048_576.0, 1_048_575.5] {
+        let z: Vec<f32> = o.iter().map(|v| v + c).collect();
+        assert!(z.iter().zip(&o).all(|(z, o)| z - c == *o), "exact offsets");
+        close(loss::soft_cross_entropy(&z, &q).unwrap(), base, 1e-4);
+        let mut grad = z.clone();
+        close(
+            loss::soft_cross_entropy_grad(&mut grad, &q, 1.0).unwrap(),
+            base,
+            1e-4,
+        );
+    }
+    // All logits 3e38 plus small offsets: in f32 the offsets vanish (the ulp there is 2e31),
+    // leaving twelve equal logits, whose loss is ln 12 = 2.4849066 whatever q (it sums to 1).
+    for c in [3e38f32, -3e38, f32::MAX, 1e30] {
+        let z: Vec<f32> = o.iter().map(|v| v + c).collect();
+        assert!(z.iter().all(|&v| v == c));
+        close(loss::soft_cross_entropy(&z, &q).unwrap(), 12f32.ln(), 1e-4);
+        let mut grad = z.clone();
+        close(
+            loss::soft_cross_entropy_grad(&mut grad, &q, 1.0).unwrap(),
+            12f32.ln(),
+            1e-4,
+        );
+        // The gradient is softmax - q = 1/12 - q.
+        for (i, gr) in grad.iter().enumerate() {
+            close(*gr, 1.0 / 12.0 - q.prob(i), 1e-6);
+        }
+    }
+}
+
+#[test]
+fn one_hot_cross_entropy_is_exact_for_huge_logits() {
+    // Logits [0, 0.5], label 0: CE = ln(1 + e^0.5) = 0.9740770, grad = softmax - e_0 =
+    // [sigmoid(-0.5) - 1, sigmoid(0.5)] = [-0.6224593, 0.6224593] (python). Shifted by +-2^20
+    // (exact offsets), or both at 3e38 (offsets [0, 0]: ln 2, [-0.5, 0.5]), the loss is the
+    // offsets' (before the fix: 1.0 and 0.0, with gradients [-0.632, 0.607] and [0, 1]).
+    for (z, ce, grad) in [
+        ([0.0f32, 0.5], 0.974_077, [-0.622_459_3, 0.622_459_3]),
+        (
+            [1_048_576.0, 1_048_576.5],
+            0.974_077,
+            [-0.622_459_3, 0.622_459_3],
+        ),
+        (
+            [-1_048_576.0, -1_048_575.5],
+            0.974_077,
+            [-0.622_459_3, 0.622_459_3],
+        ),
+        ([3e38, 3e38], core::f32::consts::LN_2, [-0.5, 0.5]),
+        ([-f32::MAX, -f32::MAX], core::f32::consts::LN_2, [-0.5, 0.5]),
+    ] {
+        let mut g = z;
+        close(
+            loss::one_hot_cross_entropy_grad(&mut g, 0, 1.0).unwrap(),
+            ce,
+            1e-6,
+        );
+        close_slice(&g, &grad, 1e-6);
+    }
+    // A spread beyond f32: the loss overflows to +inf (it is 6e38), the gradient stays exact.
+    let mut g = [-3e38f32, 3e38];
+    assert_eq!(
+        loss::one_hot_cross_entropy_grad(&mut g, 0, 0.5).unwrap(),
+        f32::INFINITY
+    );
+    assert_eq!(g, [-0.5, 0.5]);
+}
+
+#[test]
+fn exp_fast_is_within_one_ulp_of_libm() {
+    use actionmap_core::math::exp_fast;
+    // A sweep of the normal range (the doc's 48-million-point sweep, thinned for debug builds).
+    let (lo, hi) = (-87.336_55f32, 88.722_83f32);
+    let n = 200_000;
+    for i in 0..=n {
+        let x = lo + (hi - lo) * (i as f32 / n as f32);
+        let (a, b) = (exp_fast(x), libm::expf(x));
+        assert!(
+            a.to_bits().abs_diff(b.to_bits()) <= 1,
+            "exp_fast({x}) = {a:e}, expf = {b:e}"
+        );
+    }
+    for x in [0.0f32, -0.0, 1.0, -1.0, 0.5, 1e-8, -1e-30] {
+        assert!(
+            exp_fast(x).to_bits().abs_diff(libm::expf(x).to_bits()) <= 1,
+            "{x}"
+        );
+    }
+    assert_eq!(exp_fast(0.0), 1.0);
+    // The ends: 0 below -87.34 (where expf turns subnormal), inf above ln(f32::MAX).
+    for x in [-87.34f32, -100.0, -1e30, f32::NEG_INFINITY] {
+        assert_eq!(exp_fast(x), 0.0, "{x}");
+    }
+    for x in [88.73f32, 100.0, 1e30, f32::INFINITY] {
+        assert_eq!(exp_fast(x), f32::INFINITY, "{x}");
+    }
+    assert!(exp_fast(f32::NAN).is_nan());
+    assert!(exp_fast(88.722_83).is_finite());
 }

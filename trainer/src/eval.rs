@@ -59,6 +59,107 @@ pub fn predict(
     Ok(out)
 }
 
+/// Like [`predict`], also returning the raw outputs: translation, rotation and gripper logits
+/// (the regression output in the last for an L1 head), `[rows, bins]` each.
+pub fn predict_with_logits(
+    model: &Model,
+    ds: &Dataset,
+    idx: &[usize],
+    decoder: &Decoder,
+    batch: usize,
+) -> Result<Logits, TrainError> {
+    let (mut actions, mut lt, mut lr, mut lg) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut cache = Cache::default();
+    let s = &model.spec;
+    for chunk in idx.chunks(batch.max(1)) {
+        let g = gather(ds, chunk);
+        model.forward(&g.batch(), &mut cache);
+        actions.extend(decode_rows(model, &cache, g.rows, decoder)?);
+        lt.extend_from_slice(&cache.lt[..g.rows * s.trans_bins()]);
+        lr.extend_from_slice(&cache.lr[..g.rows * s.rot_bins()]);
+        let ng = if s.kind == HeadKind::Heatmap {
+            s.grip_bins()
+        } else {
+            s.layout.dim()
+        };
+        lg.extend_from_slice(&cache.lg[..g.rows * ng]);
+    }
+    Ok((actions, lt, lr, lg))
+}
+
+/// Decoded actions and the translation, rotation and gripper outputs.
+pub type Logits = (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>);
+
+/// Decodes a logits file (`translation` [N, bins], `rotation` [N, bins], `gripper` [N, 1|2])
+/// with `model`'s grids and normalization; returns the actions `[N, D]` and N.
+pub fn decode_file(
+    model: &Model,
+    path: &std::path::Path,
+    decoder: &Decoder,
+) -> Result<(Vec<f32>, usize), TrainError> {
+    let s = &model.spec;
+    if s.kind != HeadKind::Heatmap {
+        return Err(TrainError::Config(format!(
+            "{}: an L1 regression head has no heatmaps to decode",
+            path.display()
+        )));
+    }
+    let bytes = std::fs::read(path).map_err(|source| TrainError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let bad = |msg: String| TrainError::Config(format!("{}: {msg}", path.display()));
+    let st = safetensors::SafeTensors::deserialize(&bytes)
+        .map_err(|e| bad(format!("not a valid safetensors file: {e}")))?;
+    let read = |name: &str, bins: usize, rows: Option<usize>| -> Result<Vec<f32>, TrainError> {
+        let t = st
+            .tensor(name)
+            .map_err(|_| bad(format!("missing tensor `{name}` [N, {bins}]")))?;
+        if t.dtype() != safetensors::tensor::Dtype::F32 {
+            return Err(bad(format!(
+                "tensor `{name}` has dtype {:?}, expected F32",
+                t.dtype()
+            )));
+        }
+        match t.shape() {
+            [n, b] if *b == bins && rows.is_none_or(|r| r == *n) => {}
+            shape => {
+                return Err(bad(format!(
+                    "tensor `{name}` has shape {shape:?}, expected [{}, {bins}] for this head",
+                    rows.map_or("N".to_string(), |r| r.to_string())
+                )))
+            }
+        }
+        let v: Vec<f32> = t
+            .data()
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+            return Err(bad(format!(
+                "tensor `{name}` has a non-finite value at [{}, {}]",
+                i / bins,
+                i % bins
+            )));
+        }
+        Ok(v)
+    };
+    let lt = read("translation", s.trans_bins(), None)?;
+    let rows = lt.len() / s.trans_bins();
+    let lr = if s.rot_bins() > 0 {
+        read("rotation", s.rot_bins(), Some(rows))?
+    } else {
+        Vec::new()
+    };
+    let lg = if s.grip_bins() > 0 {
+        read("gripper", s.grip_bins(), Some(rows))?
+    } else {
+        Vec::new()
+    };
+    let cache = Cache::from_logits(lt, lr, lg);
+    Ok((decode_rows(model, &cache, rows, decoder)?, rows))
+}
+
 /// Decodes the forward outputs in `cache` (`rows` slots) to robot units.
 pub fn decode_rows(
     model: &Model,

@@ -4,12 +4,15 @@
 //! All grid, target, loss and decoder math comes from `actionmap-core`; faer does the matrix
 //! products and rayon the parallel loops.
 
+pub mod checkpoint;
 pub mod data;
 pub mod eval;
+pub mod export;
 pub mod gemm;
 pub mod io;
 pub mod layers;
 pub mod model;
 pub mod optim;
+pub mod plot;
 pub mod synthetic;
 pub mod train;

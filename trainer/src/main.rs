@@ -34,6 +34,12 @@ enum HeadArg {
 }
 
 #[derive(Clone, Copy, ValueEnum)]
+enum ExportFormat {
+    /// A PyTorch `state_dict` in safetensors.
+    Torch,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
 enum Preset {
     /// CPU-sized: trunk 512, branches 256 / 128.
     Cpu,
@@ -114,6 +120,12 @@ struct FitArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+    /// Write a checkpoint (HEAD.ckpt) every N steps, atomically; 0 disables.
+    #[arg(long, default_value_t = 500)]
+    checkpoint_every: usize,
+    /// Resume from HEAD.ckpt if it exists (same data and flags give the same loss curve).
+    #[arg(long)]
+    resume: bool,
 }
 
 #[derive(Subcommand)]
@@ -141,6 +153,51 @@ enum Cmd {
         decoder: Option<Decoder>,
         #[arg(long, default_value_t = 64)]
         batch: usize,
+        /// Also write the raw logits: `translation` [N*T, bins], `rotation`, `gripper`.
+        #[arg(long)]
+        logits: bool,
+    },
+    /// Decode stored logits (`translation` [N, bins], `rotation` [N, bins], `gripper` [N, 1|2])
+    /// with a head's grids and normalization into `actions` [N, D].
+    Decode {
+        head: PathBuf,
+        logits: PathBuf,
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Decoder (default: the head's).
+        #[arg(long)]
+        decoder: Option<Decoder>,
+    },
+    /// Write a head as a PyTorch `state_dict` (safetensors, published names, `[out, in]`).
+    Export {
+        head: PathBuf,
+        /// Output format (only `torch`).
+        #[arg(long, value_enum, default_value = "torch")]
+        format: ExportFormat,
+        #[arg(short, long)]
+        output: PathBuf,
+    },
+    /// Read a `state_dict` written by `export` (or a foreign one, with `--spec-from`) back into a head.
+    Import {
+        state_dict: PathBuf,
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Take the head's spec from this weights file instead of the state_dict's metadata.
+        #[arg(long)]
+        spec_from: Option<PathBuf>,
+    },
+    /// Plot one slot's predicted heatmaps (max-projected panels, ground truth and decoded action marked).
+    Viz {
+        head: PathBuf,
+        features: PathBuf,
+        /// Sample index.
+        #[arg(long, default_value_t = 0)]
+        sample: usize,
+        /// Chunk slot.
+        #[arg(long, default_value_t = 0)]
+        slot: usize,
+        #[arg(short, long)]
+        output: PathBuf,
     },
     /// Print a head's header.
     Inspect {
@@ -223,6 +280,8 @@ fn config(a: &FitArgs) -> FitConfig {
     }
     (c.pad, c.fraction, c.val_fraction, c.seed) = (a.pad, a.fraction, a.val_fraction, a.seed);
     (c.layout, c.gripper, c.eval_every, c.quiet) = (a.layout, a.gripper, a.eval_every, a.quiet);
+    c.checkpoint = Some(actionmap_trainer::checkpoint::path_for(&a.output));
+    (c.checkpoint_every, c.resume) = (a.checkpoint_every, a.resume);
     c
 }
 
@@ -264,6 +323,17 @@ fn run(cli: Cli) -> Result<(), TrainError> {
             let cfg = config(&a);
             let fitted = fit(&ds, &cfg)?;
             write_weights(&fitted.model, &a.output)?;
+            let png = a.output.with_extension("loss.png");
+            let title = format!(
+                "{} head loss",
+                if cfg.kind == HeadKind::Heatmap {
+                    "heatmap"
+                } else {
+                    "l1"
+                }
+            );
+            actionmap_trainer::plot::loss_curve(&fitted.curve, &png, &title)
+                .map_err(|e| TrainError::Config(e.to_string()))?;
             eprintln!(
                 "wrote {} ({} parameters, {} train / {} val samples)",
                 a.output.display(),
@@ -310,12 +380,36 @@ fn run(cli: Cli) -> Result<(), TrainError> {
             output,
             decoder,
             batch,
+            logits,
         } => {
             let model = read_weights(&head)?;
             let ds = Dataset::open(&features)?;
             check_compatible(&model, &ds)?;
             let idx: Vec<usize> = (0..ds.n).collect();
             let d = decoder.unwrap_or(model.spec.decoder);
+            if logits {
+                let s = &model.spec;
+                let rows = ds.n * ds.t;
+                let (actions, lt, lr, lg) =
+                    actionmap_trainer::eval::predict_with_logits(&model, &ds, &idx, &d, batch)?;
+                let mut tensors: Vec<(&str, Vec<usize>, &[f32])> =
+                    vec![("actions", vec![ds.n, ds.t, s.layout.dim()], &actions)];
+                match s.kind {
+                    HeadKind::Heatmap => {
+                        tensors.push(("translation", vec![rows, s.trans_bins()], &lt));
+                        if s.rot_bins() > 0 {
+                            tensors.push(("rotation", vec![rows, s.rot_bins()], &lr));
+                        }
+                        if s.grip_bins() > 0 {
+                            tensors.push(("gripper", vec![rows, s.grip_bins()], &lg));
+                        }
+                    }
+                    HeadKind::Regression => {
+                        tensors.push(("regression", vec![rows, s.layout.dim()], &lg))
+                    }
+                }
+                return write_tensors(&output, &tensors, &[("decoder", d.to_string())]);
+            }
             let actions = predict(&model, &ds, &idx, &d, batch)?;
             write_tensors(
                 &output,
@@ -326,6 +420,88 @@ fn run(cli: Cli) -> Result<(), TrainError> {
                 )],
                 &[("decoder", d.to_string())],
             )
+        }
+        Cmd::Decode {
+            head,
+            logits,
+            output,
+            decoder,
+        } => {
+            let model = read_weights(&head)?;
+            let d = decoder.unwrap_or(model.spec.decoder);
+            let (actions, rows) = actionmap_trainer::eval::decode_file(&model, &logits, &d)?;
+            write_tensors(
+                &output,
+                &[("actions", vec![rows, model.spec.layout.dim()], &actions)],
+                &[("decoder", d.to_string())],
+            )
+        }
+        Cmd::Export {
+            head,
+            format: ExportFormat::Torch,
+            output,
+        } => {
+            let model = read_weights(&head)?;
+            actionmap_trainer::export::export_torch(&model, &output)
+                .map_err(|e| TrainError::Config(e.to_string()))?;
+            eprintln!(
+                "wrote {} ({} tensors)",
+                output.display(),
+                model.tensors().len()
+            );
+            Ok(())
+        }
+        Cmd::Import {
+            state_dict,
+            output,
+            spec_from,
+        } => {
+            let spec = match spec_from {
+                Some(p) => Some(read_weights(&p)?.spec),
+                None => None,
+            };
+            let model = actionmap_trainer::export::import_torch(&state_dict, spec)
+                .map_err(|e| TrainError::Config(e.to_string()))?;
+            write_weights(&model, &output)?;
+            eprintln!("wrote {}", output.display());
+            Ok(())
+        }
+        Cmd::Viz {
+            head,
+            features,
+            sample,
+            slot,
+            output,
+        } => {
+            let model = read_weights(&head)?;
+            let ds = Dataset::open(&features)?;
+            check_compatible(&model, &ds)?;
+            if sample >= ds.n || slot >= ds.t {
+                return Err(TrainError::Config(format!(
+                    "{}: sample {sample} / slot {slot} out of range (N = {}, T = {})",
+                    features.display(),
+                    ds.n,
+                    ds.t
+                )));
+            }
+            let s = &model.spec;
+            let g = actionmap_trainer::train::gather(&ds, &[sample]);
+            let mut cache = actionmap_trainer::model::Cache::default();
+            model.forward(&g.batch(), &mut cache);
+            let decoded = actionmap_trainer::eval::decode_rows(&model, &cache, g.rows, &s.decoder)?;
+            let (dim, nt, nr) = (s.layout.dim(), s.trans_bins(), s.rot_bins());
+            let truth = &g.actions[slot * dim..][..dim];
+            actionmap_trainer::plot::heatmaps(
+                &model,
+                &cache.lt[slot * nt..][..nt],
+                &cache.lr[slot * nr..][..nr],
+                truth,
+                &decoded[slot * dim..][..dim],
+                &output,
+            )
+            .map_err(|e| TrainError::Config(e.to_string()))?;
+            eprintln!("wrote {}", output.display());
+            Ok(())
         }
         Cmd::Inspect { head, json } => {
             let model = read_weights(&head)?;

@@ -81,6 +81,18 @@ struct BlockCache {
     v: Vec<f32>,
 }
 
+impl Cache {
+    /// A cache holding only output logits, for decoding stored logits.
+    pub fn from_logits(lt: Vec<f32>, lr: Vec<f32>, lg: Vec<f32>) -> Cache {
+        Cache {
+            lt,
+            lr,
+            lg,
+            ..Cache::default()
+        }
+    }
+}
+
 impl Model {
     /// A freshly initialized head (PyTorch defaults: Linear `U(-1/sqrt(in), 1/sqrt(in))`,
     /// LayerNorm 1/0, slot embedding `N(0, 0.02)`), deterministic in `seed`.

@@ -11,6 +11,7 @@ use actionmap_core::{
     format, ActionLayout, Axis, AxisNorm, Decoder, Grid3, GripperMap, HeadSpec, InputMode,
 };
 
+use crate::checkpoint;
 use crate::data::{split, Dataset, Split};
 use crate::model::{Batch, Cache, Loss, Model};
 use crate::optim::{learning_rate, AdamW, Schedule};
@@ -64,6 +65,12 @@ pub struct FitConfig {
     pub eval_every: usize,
     /// Print no progress bar.
     pub quiet: bool,
+    /// Where to write checkpoints (and resume from).
+    pub checkpoint: Option<PathBuf>,
+    /// Write a checkpoint every this many steps (0: never).
+    pub checkpoint_every: usize,
+    /// Continue from `checkpoint` if it exists.
+    pub resume: bool,
 }
 
 impl Default for FitConfig {
@@ -94,6 +101,9 @@ impl Default for FitConfig {
             gripper: None,
             eval_every: 100,
             quiet: false,
+            checkpoint: None,
+            checkpoint_every: 0,
+            resume: false,
         }
     }
 }
@@ -122,7 +132,11 @@ pub enum TrainError {
 
 /// The layout of `ds`: explicit, else its metadata, else inferred from D.
 pub fn layout_of(ds: &Dataset, explicit: Option<ActionLayout>) -> Result<ActionLayout, TrainError> {
-    if let Some(l) = explicit.or(ds.meta::<ActionLayout>("layout")?) {
+    let found = match explicit {
+        Some(l) => Some(l),
+        None => ds.meta::<ActionLayout>("layout")?,
+    };
+    if let Some(l) = found {
         if l.dim() != ds.d {
             return Err(TrainError::Config(format!(
                 "{}: layout `{l}` has {} dimensions but `actions` has D = {}",
@@ -254,7 +268,7 @@ pub fn gather(ds: &Dataset, idx: &[usize]) -> Gathered {
 }
 
 /// One point of the loss curve.
-#[derive(Debug, Clone, Copy, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct CurvePoint {
     /// Step (1-based).
     pub step: usize,
@@ -319,17 +333,52 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
         )));
     }
     let spec = build_spec(ds, cfg, &sp.train)?;
-    let mut model = Model::init(spec, cfg.seed)?;
-    let mut opt = AdamW::new(model.params.len(), cfg.weight_decay);
+    let resumed = match &cfg.checkpoint {
+        Some(p) if cfg.resume && p.exists() => {
+            let st = checkpoint::load(p)?;
+            if st.model.spec != spec || st.order.len() != sp.train.len() {
+                return Err(TrainError::Config(format!(
+                    "{}: checkpoint was written for another head or data set; remove it or drop --resume",
+                    p.display()
+                )));
+            }
+            Some(st)
+        }
+        _ => None,
+    };
+    let checkpoint::State {
+        mut model,
+        mut opt,
+        step: first,
+        rng,
+        mut order,
+        mut cursor,
+        mut curve,
+    } = match resumed {
+        Some(st) => st,
+        None => {
+            let model = Model::init(spec, cfg.seed)?;
+            let opt = AdamW::new(model.params.len(), cfg.weight_decay);
+            let order = sp.train.clone();
+            let cursor = order.len();
+            checkpoint::State {
+                model,
+                opt,
+                step: 0,
+                rng: cfg.seed ^ 0x5EED_BA7C,
+                order,
+                cursor,
+                curve: Vec::new(),
+            }
+        }
+    };
+    let mut rng = Rng::new(rng);
     let mut grads = vec![0.0; model.params.len()];
     let mut cache = Cache::default();
-    let mut rng = Rng::new(cfg.seed ^ 0x5EED_BA7C);
-    let mut order = sp.train.clone();
-    let mut cursor = order.len();
-    let mut curve = Vec::with_capacity(cfg.steps);
     let bar = progress(cfg);
+    bar.set_position(first as u64);
     let start = std::time::Instant::now();
-    for step in 0..cfg.steps {
+    for step in first..cfg.steps {
         let mut idx = Vec::with_capacity(cfg.batch);
         while idx.len() < cfg.batch.min(order.len()) {
             if cursor == order.len() {
@@ -363,7 +412,31 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
             train: loss.total(),
             val,
         });
-        let rate = (step + 1) as f64 / start.elapsed().as_secs_f64().max(1e-9);
+        if let Some(p) = cfg
+            .checkpoint
+            .as_ref()
+            .filter(|_| cfg.checkpoint_every > 0 && (step + 1) % cfg.checkpoint_every == 0)
+        {
+            let state = checkpoint::State {
+                model,
+                opt,
+                step: step + 1,
+                rng: rng.state(),
+                order,
+                cursor,
+                curve,
+            };
+            checkpoint::save(&state, p)?;
+            checkpoint::State {
+                model,
+                opt,
+                order,
+                cursor,
+                curve,
+                ..
+            } = state;
+        }
+        let rate = (step + 1 - first) as f64 / start.elapsed().as_secs_f64().max(1e-9);
         bar.set_message(format!(
             "loss {:.4}{} | {rate:.1} steps/s",
             loss.total(),

@@ -1,0 +1,133 @@
+//! Training throughput: seconds per step, achieved GFLOP/s against faer's GEMM rate measured in
+//! the same process, and peak RSS against parameters + optimizer state + activations.
+//!
+//! `cargo run --release -p actionmap-trainer --example throughput -- cpu|oft [steps]`
+//! (`bash bench/train.sh` runs both and prints the table).
+
+use std::time::Instant;
+
+use actionmap_core::grid::preset;
+use actionmap_core::spec::HeadKind;
+use actionmap_core::synth::Rng;
+use actionmap_core::{
+    ActionLayout, Axis, AxisNorm, Decoder, Grid3, GripperMap, HeadSpec, InputMode,
+};
+use actionmap_trainer::gemm::{gemm, M};
+use actionmap_trainer::model::{Batch, Cache, Model};
+use actionmap_trainer::optim::AdamW;
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// faer's f32 GEMM rate (GFLOP/s) on the shape of the machine facts, 512 x 1024 x 16384.
+fn gemm_rate() -> f64 {
+    let (m, k, n) = (512, 1024, 16384);
+    let mut rng = Rng::new(1);
+    let a: Vec<f32> = (0..m * k).map(|_| rng.normal()).collect();
+    let b: Vec<f32> = (0..k * n).map(|_| rng.normal()).collect();
+    let mut c = vec![0.0f32; m * n];
+    let times: Vec<f64> = (0..7)
+        .map(|_| {
+            let t = Instant::now();
+            gemm(&mut c, M::new(&a, m, k), M::new(&b, k, n), false);
+            t.elapsed().as_secs_f64()
+        })
+        .collect();
+    2.0 * (m * k * n) as f64 / median(times) / 1e9
+}
+
+fn peak_rss_mb() -> f64 {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    status
+        .lines()
+        .find(|l| l.starts_with("VmHWM:"))
+        .and_then(|l| l.split_whitespace().nth(1))
+        .and_then(|kb| kb.parse::<f64>().ok())
+        .map_or(f64::NAN, |kb| kb / 1024.0)
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let which = args.get(1).map_or("cpu", String::as_str);
+    let steps: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(5);
+    // cpu: the trainer's default widths; oft: the published head with a 1024-wide input.
+    let (h, hidden, th, rh, batch) = match which {
+        "oft" => (1024, 4096, 1024, 512, 64),
+        _ => (1024, 512, 256, 128, 64),
+    };
+    let p = preset::LIBERO_OFT;
+    let t = 8;
+    let spec = HeadSpec {
+        kind: HeadKind::Heatmap,
+        layout: ActionLayout::XYZ_RPY_G,
+        norm: core::iter::repeat_n(AxisNorm::IDENTITY, 7).collect(),
+        trans_grid: Grid3::cube(Axis::padded(0.2, 1).unwrap(), p.trans).unwrap(),
+        rot_grid: Some(Grid3::cube(Axis::padded(0.0, 1).unwrap(), p.rot).unwrap()),
+        sigma_trans: 0.1,
+        sigma_rot: 0.1,
+        pad: 0.2,
+        gripper: GripperMap::default(),
+        grip_bins: 1,
+        decoder: Decoder::default(),
+        chunk: t as u16,
+        input: InputMode::PerSlot,
+        in_dim: h as u32,
+        hidden: hidden as u32,
+        blocks: 2,
+        trans_hidden: th as u32,
+        rot_hidden: rh as u32,
+    };
+    let rows = batch * t;
+    let mut rng = Rng::new(2);
+    let features: Vec<f32> = (0..rows * h).map(|_| rng.normal()).collect();
+    let actions: Vec<f32> = (0..rows * 7).map(|_| rng.range(-1.0, 1.0)).collect();
+    let mut model = Model::init(spec.clone(), 3).unwrap();
+    let mut opt = AdamW::new(model.params.len(), 0.0);
+    let mut grads = vec![0.0f32; model.params.len()];
+    let mut cache = Cache::default();
+    let batch_view = Batch {
+        features: &features,
+        actions: &actions,
+        rows,
+    };
+    let mut times = Vec::new();
+    for i in 0..steps + 1 {
+        let start = Instant::now();
+        model
+            .loss_and_grad(&batch_view, &mut cache, &mut grads)
+            .unwrap();
+        opt.step(&mut model.params, &grads, 5e-4);
+        if i > 0 {
+            times.push(start.elapsed().as_secs_f64());
+        }
+    }
+    let step = median(times);
+    // Linear layers: forward 2*rows*in*out, backward dW and dX 2*rows*in*out each.
+    let layers = [
+        (h, hidden),
+        (hidden, hidden),
+        (hidden, hidden),
+        (hidden, th),
+        (th, spec.trans_bins()),
+        (hidden, rh),
+        (rh, spec.rot_bins()),
+        (hidden, 1),
+    ];
+    let flops: f64 = layers
+        .iter()
+        .map(|&(i, o)| 6.0 * (rows * i * o) as f64)
+        .sum();
+    let rate = gemm_rate();
+    let params = model.params.len();
+    let acts = rows
+        * (2 * h + 2 * hidden + 3 * 2 * hidden + th + rh + spec.trans_bins() + spec.rot_bins() + 2);
+    let budget_mb = (4 * params * 4 + 4 * acts + 4 * rows * h) as f64 / 1048576.0;
+    println!(
+        "{which}\t{params}\t{step:.4}\t{:.1}\t{rate:.1}\t{:.0}\t{:.0}\t{budget_mb:.0}",
+        flops / step / 1e9,
+        100.0 * flops / step / 1e9 / rate,
+        peak_rss_mb()
+    );
+}

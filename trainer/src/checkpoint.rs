@@ -1,0 +1,144 @@
+//! Training checkpoints: everything needed to resume a fit bit for bit.
+//!
+//! A safetensors file with the parameters and AdamW moments as 1-D f32 tensors and, in its
+//! metadata, the step, the optimizer's step count, the batch sampler's state, the loss curve and
+//! the head's spec as JSON. Written atomically (temporary file, fsync, rename), so a crash
+//! mid-write leaves the previous checkpoint intact.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use actionmap_core::HeadSpec;
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use serde::{Deserialize, Serialize};
+
+use crate::model::Model;
+use crate::optim::AdamW;
+use crate::train::{CurvePoint, TrainError};
+
+/// The resumable state of a fit.
+pub struct State {
+    /// The head so far.
+    pub model: Model,
+    /// The optimizer.
+    pub opt: AdamW,
+    /// Steps done.
+    pub step: usize,
+    /// The sampler's RNG state.
+    pub rng: u64,
+    /// The sampler's current epoch order.
+    pub order: Vec<usize>,
+    /// Position in `order`.
+    pub cursor: usize,
+    /// Loss curve so far.
+    pub curve: Vec<CurvePoint>,
+}
+
+#[derive(Serialize, Deserialize)]
+struct Meta {
+    step: usize,
+    adam_t: u64,
+    weight_decay: f32,
+    rng: u64,
+    order: Vec<usize>,
+    cursor: usize,
+    curve: Vec<CurvePoint>,
+    spec: HeadSpec,
+}
+
+/// The checkpoint path that belongs to the weights file `head`.
+pub fn path_for(head: &Path) -> PathBuf {
+    let mut name = head.file_name().unwrap_or_default().to_os_string();
+    name.push(".ckpt");
+    head.with_file_name(name)
+}
+
+fn bad(path: &Path, msg: impl std::fmt::Display) -> TrainError {
+    TrainError::Config(format!("{}: checkpoint: {msg}", path.display()))
+}
+
+/// Writes `state` to `path` atomically.
+pub fn save(state: &State, path: &Path) -> Result<(), TrainError> {
+    let meta = Meta {
+        step: state.step,
+        adam_t: state.opt.t,
+        weight_decay: state.opt.weight_decay,
+        rng: state.rng,
+        order: state.order.clone(),
+        cursor: state.cursor,
+        curve: state.curve.clone(),
+        spec: state.model.spec.clone(),
+    };
+    let json = serde_json::to_string(&meta).map_err(|e| bad(path, e))?;
+    fn view(v: &[f32]) -> Result<TensorView<'_>, safetensors::SafeTensorError> {
+        TensorView::new(Dtype::F32, vec![v.len()], bytemuck::cast_slice(v))
+    }
+    let tensors = vec![
+        (
+            "params",
+            view(&state.model.params).map_err(|e| bad(path, e))?,
+        ),
+        ("adam_m", view(&state.opt.m).map_err(|e| bad(path, e))?),
+        ("adam_v", view(&state.opt.v).map_err(|e| bad(path, e))?),
+    ];
+    let meta: HashMap<String, String> = [("actionmap_checkpoint".to_string(), json)].into();
+    let bytes = safetensors::serialize(tensors, Some(meta)).map_err(|e| bad(path, e))?;
+    crate::io::write_atomic(path, &bytes).map_err(|source| TrainError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// Reads a checkpoint.
+pub fn load(path: &Path) -> Result<State, TrainError> {
+    let bytes = std::fs::read(path).map_err(|source| TrainError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let st = SafeTensors::deserialize(&bytes).map_err(|e| bad(path, e))?;
+    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| bad(path, e))?;
+    let json = header
+        .metadata()
+        .as_ref()
+        .and_then(|m| m.get("actionmap_checkpoint"))
+        .ok_or_else(|| bad(path, "no `actionmap_checkpoint` metadata"))?;
+    let meta: Meta = serde_json::from_str(json).map_err(|e| bad(path, e))?;
+    let read = |name: &str| -> Result<Vec<f32>, TrainError> {
+        let t = st
+            .tensor(name)
+            .map_err(|e| bad(path, format!("tensor `{name}`: {e}")))?;
+        if t.dtype() != Dtype::F32 {
+            return Err(bad(
+                path,
+                format!("tensor `{name}` is {:?}, expected F32", t.dtype()),
+            ));
+        }
+        Ok(t.data()
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect())
+    };
+    let params = read("params")?;
+    let (m, v) = (read("adam_m")?, read("adam_v")?);
+    if m.len() != params.len() || v.len() != params.len() {
+        return Err(bad(
+            path,
+            "optimizer moments and parameters differ in length",
+        ));
+    }
+    let model = Model::from_params(meta.spec, params)?;
+    Ok(State {
+        model,
+        opt: AdamW {
+            t: meta.adam_t,
+            m,
+            v,
+            weight_decay: meta.weight_decay,
+        },
+        step: meta.step,
+        rng: meta.rng,
+        order: meta.order,
+        cursor: meta.cursor,
+        curve: meta.curve,
+    })
+}

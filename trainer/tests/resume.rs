@@ -1,0 +1,117 @@
+//! Checkpoints: an interrupted fit resumed from its checkpoint ends exactly where an
+//! uninterrupted one does, and a checkpoint of another run is refused.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod common;
+
+use actionmap_trainer::data::Dataset;
+use actionmap_trainer::synthetic::Synthetic;
+use actionmap_trainer::train::{fit, FitConfig, TrainError};
+use common::TempDir;
+
+fn config(steps: usize) -> FitConfig {
+    FitConfig {
+        steps,
+        batch: 8,
+        hidden: 16,
+        blocks: 1,
+        trans_hidden: 8,
+        rot_hidden: 8,
+        trans_grid: [8, 8, 4],
+        eval_every: 2,
+        quiet: true,
+        ..FitConfig::default()
+    }
+}
+
+#[test]
+fn resuming_from_a_checkpoint_reproduces_the_uninterrupted_run() {
+    let dir = TempDir::new("resume");
+    let data = dir.path("reach.safetensors");
+    Synthetic {
+        episodes: 8,
+        steps: 6,
+        chunk: 4,
+        width: 8,
+        tasks: 2,
+        seed: 3,
+    }
+    .write(&data)
+    .unwrap();
+    let ds = Dataset::open(&data).unwrap();
+
+    let straight = fit(&ds, &config(6)).unwrap();
+
+    let ckpt = dir.path("head.amap.ckpt");
+    let first = FitConfig {
+        checkpoint: Some(ckpt.clone()),
+        checkpoint_every: 3,
+        ..config(3)
+    };
+    fit(&ds, &first).unwrap();
+    assert!(ckpt.exists());
+    let second = FitConfig {
+        checkpoint: Some(ckpt.clone()),
+        checkpoint_every: 3,
+        resume: true,
+        ..config(6)
+    };
+    let resumed = fit(&ds, &second).unwrap();
+
+    assert_eq!(resumed.curve, straight.curve);
+    assert_eq!(resumed.model.params, straight.model.params);
+    assert_eq!(resumed.curve.len(), 6);
+}
+
+#[test]
+fn a_checkpoint_of_another_head_is_refused_with_a_message() {
+    let dir = TempDir::new("resume-mismatch");
+    let data = dir.path("reach.safetensors");
+    Synthetic {
+        episodes: 6,
+        steps: 4,
+        chunk: 4,
+        width: 8,
+        tasks: 2,
+        seed: 5,
+    }
+    .write(&data)
+    .unwrap();
+    let ds = Dataset::open(&data).unwrap();
+    let ckpt = dir.path("head.amap.ckpt");
+    fit(
+        &ds,
+        &FitConfig {
+            checkpoint: Some(ckpt.clone()),
+            checkpoint_every: 1,
+            ..config(2)
+        },
+    )
+    .unwrap();
+    let other = FitConfig {
+        hidden: 24,
+        checkpoint: Some(ckpt.clone()),
+        resume: true,
+        ..config(4)
+    };
+    let err = fit(&ds, &other).map(|_| ()).unwrap_err();
+    assert!(matches!(err, TrainError::Config(_)));
+    assert!(
+        err.to_string()
+            .contains("checkpoint was written for another head"),
+        "{err}"
+    );
+    // A corrupt checkpoint is a clear error too, not a panic.
+    std::fs::write(&ckpt, b"not a checkpoint").unwrap();
+    let err = fit(
+        &ds,
+        &FitConfig {
+            checkpoint: Some(ckpt),
+            resume: true,
+            ..config(4)
+        },
+    )
+    .map(|_| ())
+    .unwrap_err();
+    assert!(err.to_string().contains("checkpoint"), "{err}");
+}
