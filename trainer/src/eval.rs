@@ -8,7 +8,7 @@ use serde::Serialize;
 
 use crate::data::Dataset;
 use crate::model::{Cache, Model};
-use crate::train::{gather, mean_loss, TrainError};
+use crate::train::{gather, TrainError};
 
 /// One decoder's errors.
 #[derive(Debug, Clone, Serialize)]
@@ -75,8 +75,11 @@ pub fn predict_with_logits(
         let g = gather(ds, chunk);
         model.forward(&g.batch(), &mut cache);
         actions.extend(decode_rows(model, &cache, g.rows, decoder)?);
-        lt.extend_from_slice(&cache.lt[..g.rows * s.trans_bins()]);
-        lr.extend_from_slice(&cache.lr[..g.rows * s.rot_bins()]);
+        // A regression head has no heatmaps (its `lt` / `lr` are empty).
+        if s.kind == HeadKind::Heatmap {
+            lt.extend_from_slice(&cache.lt[..g.rows * s.trans_bins()]);
+            lr.extend_from_slice(&cache.lr[..g.rows * s.rot_bins()]);
+        }
         let ng = if s.kind == HeadKind::Heatmap {
             s.grip_bins()
         } else {
@@ -217,11 +220,23 @@ pub fn evaluate(
     let s = &model.spec;
     let dim = s.layout.dim();
     let truth: Vec<f32> = idx.iter().flat_map(|&i| ds.actions_of(i)).collect();
-    let loss = mean_loss(model, ds, idx, batch)?.total();
     let decoders: Vec<Decoder> = match s.kind {
         HeadKind::Heatmap => ABLATION.to_vec(),
         HeadKind::Regression => vec![s.decoder],
     };
+    // One forward pass per batch serves every decoder and the loss.
+    let mut preds = vec![Vec::with_capacity(truth.len()); decoders.len()];
+    let (mut cache, mut loss_sum, mut rows_seen) = (Cache::default(), 0.0f64, 0usize);
+    for chunk in idx.chunks(batch.max(1)) {
+        let g = gather(ds, chunk);
+        model.forward(&g.batch(), &mut cache);
+        for (d, pred) in decoders.iter().zip(preds.iter_mut()) {
+            pred.extend(decode_rows(model, &cache, g.rows, d)?);
+        }
+        loss_sum += model.output_grad(&g.batch(), &mut cache)?.total() * g.rows as f64;
+        rows_seen += g.rows;
+    }
+    let loss = loss_sum / rows_seen.max(1) as f64;
     let spatial: Vec<usize> = s
         .layout
         .trans()
@@ -230,13 +245,9 @@ pub fn evaluate(
         .collect();
     let mut rows = Vec::new();
     let mut default = None;
-    for d in &decoders {
-        let pred = predict(model, ds, idx, d, batch)?;
+    for (d, pred) in decoders.iter().zip(preds) {
         let m = mae(&pred, &truth, dim);
         let mean = spatial.iter().map(|&i| m[i]).sum::<f64>() / spatial.len() as f64;
-        if *d == s.decoder || default.is_none() {
-            default = Some((m.clone(), pred));
-        }
         let name = if s.kind == HeadKind::Heatmap {
             d.to_string()
         } else {
@@ -244,9 +255,12 @@ pub fn evaluate(
         };
         rows.push(DecoderRow {
             decoder: name,
-            mae: m,
+            mae: m.clone(),
             mean_mae: mean,
         });
+        if *d == s.decoder || default.is_none() {
+            default = Some((m, pred));
+        }
     }
     let (mae_default, pred) = default.unwrap_or_default();
     let gripper_accuracy = s.layout.grip().map(|g| {

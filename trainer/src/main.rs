@@ -474,6 +474,12 @@ fn run(cli: Cli) -> Result<(), TrainError> {
             output,
         } => {
             let model = read_weights(&head)?;
+            if model.spec.kind != HeadKind::Heatmap {
+                return Err(TrainError::Config(format!(
+                    "{}: an L1 regression head has no heatmaps to plot",
+                    head.display()
+                )));
+            }
             let ds = Dataset::open(&features)?;
             check_compatible(&model, &ds)?;
             if sample >= ds.n || slot >= ds.t {

@@ -309,8 +309,18 @@ impl Model {
         Ok(loss)
     }
 
+    /// Forward pass and loss only (validation): no backward pass.
+    pub fn loss(&self, batch: &Batch<'_>, cache: &mut Cache) -> actionmap_core::Result<Loss> {
+        self.forward(batch, cache);
+        self.output_grad(batch, cache)
+    }
+
     /// The loss of the forward outputs in `cache`, replacing them with their gradients.
-    fn output_grad(&self, batch: &Batch<'_>, cache: &mut Cache) -> actionmap_core::Result<Loss> {
+    pub fn output_grad(
+        &self,
+        batch: &Batch<'_>,
+        cache: &mut Cache,
+    ) -> actionmap_core::Result<Loss> {
         let s = &self.spec;
         let rows = batch.rows;
         let dim = s.layout.dim();

@@ -225,7 +225,14 @@ pub fn build_spec(
         },
         in_dim: ds.h as u32,
         hidden: cfg.hidden as u32,
-        blocks: cfg.blocks as u8,
+        // `as u8` would wrap (`--blocks 256` trained a trunk of 0 blocks).
+        blocks: u8::try_from(cfg.blocks).map_err(|_| {
+            TrainError::Config(format!(
+                "blocks = {} exceeds the limit {}",
+                cfg.blocks,
+                actionmap_core::spec::MAX_BLOCKS
+            ))
+        })?,
         trans_hidden: if heatmap { cfg.trans_hidden as u32 } else { 0 },
         rot_hidden: if heatmap { cfg.rot_hidden as u32 } else { 0 },
     })
@@ -296,11 +303,10 @@ pub fn mean_loss(
     batch: usize,
 ) -> Result<Loss, TrainError> {
     let mut cache = Cache::default();
-    let mut grads = vec![0.0; model.params.len()];
     let (mut total, mut rows) = (Loss::default(), 0usize);
     for chunk in samples.chunks(batch.max(1)) {
         let g = gather(ds, chunk);
-        let l = model.loss_and_grad(&g.batch(), &mut cache, &mut grads)?;
+        let l = model.loss(&g.batch(), &mut cache)?;
         let w = g.rows as f64;
         total.trans += l.trans * w;
         total.rot += l.rot * w;
@@ -319,6 +325,10 @@ pub fn mean_loss(
 
 /// Trains a head on `ds`.
 pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
+    // An empty batch trains nothing (zero gradients, a NaN loss) yet "succeeds".
+    if cfg.batch == 0 {
+        return Err(TrainError::Config("batch must be at least 1".into()));
+    }
     let sp = split(
         &ds.task,
         &ds.episode,
@@ -389,7 +399,15 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
             cursor += 1;
         }
         let g = gather(ds, &idx);
-        let loss = model.loss_and_grad(&g.batch(), &mut cache, &mut grads)?;
+        // A diverged run (NaN logits) says at which step and what to try.
+        let loss = model
+            .loss_and_grad(&g.batch(), &mut cache, &mut grads)
+            .map_err(|e| {
+                TrainError::Config(format!(
+                    "step {}: {e} (the run diverged: try a lower --lr)",
+                    step + 1
+                ))
+            })?;
         let lr = learning_rate(
             cfg.schedule,
             cfg.lr,
