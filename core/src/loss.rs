@@ -30,6 +30,24 @@ pub fn soft_cross_entropy(z: &[f32], q: &Blob) -> Result<f32> {
     Ok(libm::logf(exp_sum_shifted(z, m)) - qz)
 }
 
+/// Replaces `z` by `e^(z - m)` and returns the sum, in the lane order of [`exp_sum_shifted`]
+/// (so the gradient's normalizer is exactly the loss's).
+fn exp_in_place_sum(z: &mut [f32], m: f32) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let mut chunks = z.chunks_exact_mut(8);
+    for c in chunks.by_ref() {
+        for (a, x) in acc.iter_mut().zip(c) {
+            *x = libm::expf(*x - m);
+            *a += *x;
+        }
+    }
+    for (a, x) in acc.iter_mut().zip(chunks.into_remainder()) {
+        *x = libm::expf(*x - m);
+        *a += *x;
+    }
+    acc.iter().sum()
+}
+
 /// `sum e^(z - m)`, in the eight lanes of [`math::sum`], so that it equals the total that
 /// [`soft_cross_entropy_grad`] forms.
 fn exp_sum_shifted(z: &[f32], m: f32) -> f32 {
@@ -53,16 +71,8 @@ pub fn soft_cross_entropy_grad(z: &mut [f32], q: &Blob, scale: f32) -> Result<f3
     let m = math::max_finite(z, What::Logits)?;
     let qz = q.dot_shifted(z, m)?;
     // One exponential per logit: z becomes e^(z - m), then scale * (e / sum - q).
-    for v in z.iter_mut() {
-        *v = libm::expf(*v - m);
-    }
-    let total = math::sum(z);
-    let inv = 1.0 / total;
-    q.for_each(|i, qi| {
-        if let Some(v) = z.get_mut(i) {
-            *v = scale * (*v * inv - qi);
-        }
-    });
+    let total = exp_in_place_sum(z, m);
+    q.sub_from_scaled(z, 1.0 / total, scale)?;
     Ok(libm::logf(total) - qz)
 }
 

@@ -183,6 +183,19 @@ impl Blob {
             .sum()
     }
 
+    /// `z = scale * (a * z - q)` without materializing `q`, row by row (vectorizable): the
+    /// soft cross-entropy's gradient from `a * z = softmax(z)`.
+    pub fn sub_from_scaled(&self, z: &mut [f32], a: f32, scale: f32) -> Result<()> {
+        self.check_len(z.len())?;
+        let fz = self.factor(2);
+        for (row, gxy) in z.chunks_exact_mut(self.shape[2].max(1)).zip(self.pairs()) {
+            for (v, &g) in row.iter_mut().zip(fz) {
+                *v = scale * (a * *v - gxy * g);
+            }
+        }
+        Ok(())
+    }
+
     /// `gx * gy` for every `(ix, iy)` in row-major order.
     fn pairs(&self) -> impl Iterator<Item = f32> + '_ {
         let fy = self.factor(1);

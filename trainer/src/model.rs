@@ -396,6 +396,9 @@ impl Model {
         }
     }
 
+    pub fn backward_pub(&self, cache: &mut Cache, grads: &mut [f32]) {
+        self.backward(cache, grads)
+    }
     fn backward(&self, cache: &mut Cache, grads: &mut [f32]) {
         let s = &self.spec;
         let (h, d) = (s.in_dim as usize, s.hidden as usize);
