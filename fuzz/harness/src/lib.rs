@@ -11,6 +11,7 @@ use actionmap_core::error::Error;
 use actionmap_core::format::{self, File, MAGIC, PREAMBLE, VERSION};
 use actionmap_core::layout::MAX_DIM;
 use actionmap_core::math::Exp;
+use actionmap_core::spec::{Action, HeadKind};
 use actionmap_core::topk::{argmax, MAX_CHUNKS, MAX_TOPK};
 use actionmap_core::{
     ActionLayout, Axis, Decoder, Grid3, Head, HeadSpec, LogitsMut, TopK, ABLATION,
@@ -160,7 +161,47 @@ fn exercise(bytes: &[u8], file: &File<'_>) {
         );
     }
 
-    forward_and_decode(&head);
+    match spec.kind {
+        HeadKind::Regression => regress_and_decode(&head),
+        _ => forward_and_decode(&head),
+    }
+}
+
+/// A regression head's forward pass on zero features, every slot decoded; it has no heatmaps.
+fn regress_and_decode(head: &Head<'_>) {
+    let s = head.spec();
+    let dim = s.layout.dim();
+    let features = vec![0.0f32; s.feature_len()];
+    let mut scratch = vec![0.0f32; s.scratch_len()];
+    let mut out = vec![0.0f32; s.chunk() * dim];
+    head.forward_regression(&features, &mut scratch, &mut out)
+        .unwrap_or_else(|e| panic!("regression forward pass on zero features: {e}"));
+    let no_heatmaps = head.forward_slot(
+        0,
+        &features,
+        &mut scratch,
+        LogitsMut {
+            trans: &mut [],
+            rot: &mut [],
+            grip: &mut [],
+        },
+    );
+    assert!(no_heatmaps.is_err(), "a regression head ran a heatmap slot");
+    for row in out.chunks_exact(dim) {
+        match s.decode_regression(row) {
+            // Regressed values are not bounded by a grid: only moderate ones must stay finite.
+            Ok(a) => check_decoded(
+                s,
+                "decode_regression",
+                &a,
+                row.iter().all(|u| u.abs() <= 1e6),
+            ),
+            Err(Error::NonFinite { index, .. }) => {
+                assert!(!row[index].is_finite(), "decode_regression: finite {row:?}");
+            }
+            Err(e) => panic!("decode_regression of a forward pass: {e}"),
+        }
+    }
 }
 
 /// A forward pass on zero features, then every slot decoded with the spec's decoder (and slot 0
@@ -183,6 +224,12 @@ fn forward_and_decode(head: &Head<'_>) {
         },
     )
     .unwrap_or_else(|e| panic!("forward pass on zero features: {e}"));
+    let mut none = vec![0.0f32; s.chunk() * s.layout.dim()];
+    assert!(
+        head.forward_regression(&features, &mut scratch, &mut none)
+            .is_err(),
+        "a heatmap head ran a regression pass"
+    );
 
     let mut slot0 = (vec![0.0f32; nt], vec![0.0f32; nr], vec![0.0f32; ng]);
     let past_end = head.forward_slot(
@@ -247,26 +294,7 @@ fn check_action(
     topk: &mut BigTopK,
 ) {
     match s.decode_action(d, trans, rot, grip, topk) {
-        Ok(a) => {
-            let v = a.as_slice();
-            assert_eq!(v.len(), s.layout.dim());
-            // A point of the grid maps back to robot units without NaN; infinity only where the
-            // true value is beyond f32 (grid bounds and norm ranges near f32::MAX).
-            assert!(
-                v.iter().all(|x| !x.is_nan()) && (v.iter().all(|x| x.is_finite()) || !sane(s)),
-                "decode_action({d}) gave a non-finite action {v:?}"
-            );
-            assert_eq!(a.gripper.is_some(), s.layout.grip().is_some());
-            if let Some(g) = a.gripper {
-                assert!((0.0..=1.0).contains(&g.p_close), "p_close {}", g.p_close);
-                let want = if g.closed {
-                    s.gripper.close
-                } else {
-                    s.gripper.open
-                };
-                assert_eq!(g.value.to_bits(), want.to_bits());
-            }
-        }
+        Ok(a) => check_decoded(s, &format!("decode_action({d})"), &a, true),
         Err(Error::NonFinite { .. }) => {
             let finite = |z: &[f32]| z.iter().all(|x| x.is_finite());
             assert!(
@@ -280,6 +308,32 @@ fn check_action(
             "decode_action({d}): {e}"
         ),
         Err(e) => panic!("decode_action({d}) on well-formed logits: {e}"),
+    }
+}
+
+/// A decoded action: never NaN, and finite unless its true value is beyond f32 (grid bounds,
+/// norm ranges or regressed values near f32::MAX; `bounded` says the normalized values are
+/// moderate); a gripper readout with a probability and one of the two command values.
+fn check_decoded(s: &HeadSpec, what: &str, a: &Action, bounded: bool) {
+    let v = a.as_slice();
+    assert_eq!(v.len(), s.layout.dim());
+    assert!(
+        v.iter().all(|x| !x.is_nan()) && (v.iter().all(|x| x.is_finite()) || !(bounded && sane(s))),
+        "{what} gave a non-finite action {v:?}"
+    );
+    assert_eq!(a.gripper.is_some(), s.layout.grip().is_some());
+    if let Some(g) = a.gripper {
+        assert!(
+            (0.0..=1.0).contains(&g.p_close),
+            "{what}: p_close {}",
+            g.p_close
+        );
+        let want = if g.closed {
+            s.gripper.close
+        } else {
+            s.gripper.open
+        };
+        assert_eq!(g.value.to_bits(), want.to_bits(), "{what}: gripper value");
     }
 }
 

@@ -7,6 +7,7 @@
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
+use actionmap_core::spec::HeadKind;
 use actionmap_core::{
     format, ActionLayout, Axis, AxisNorm, Decoder, Grid3, HeadSpec, InputMode, ABLATION,
 };
@@ -25,7 +26,7 @@ fn params(n: usize) -> Vec<f32> {
 fn spec_7d() -> Result<HeadSpec> {
     let rot = Axis::new(-1.0, 1.0, 1)?.periodic(true);
     Ok(HeadSpec {
-        kind: actionmap_core::spec::HeadKind::Heatmap,
+        kind: HeadKind::Heatmap,
         layout: ActionLayout::XYZ_RPY_G,
         norm: core::iter::repeat_n(AxisNorm::new(-0.5, 0.5)?, 7).collect(),
         trans_grid: Grid3::cube(Axis::padded(0.2, 1)?, [6, 6, 4])?,
@@ -46,14 +47,20 @@ fn spec_7d() -> Result<HeadSpec> {
 
 fn weights_seeds() -> Result<Vec<Vec<u8>>> {
     let minimal = HeadSpec {
-        kind: actionmap_core::spec::HeadKind::Heatmap,
+        kind: HeadKind::Heatmap,
         decoder: Decoder::Argmax,
         blocks: 0,
         chunk: 1,
         ..HeadSpec::example()?
     };
+    // OpenVLA-OFT's L1 regression baseline (no gripper logits: the gripper is regressed).
+    let regression = HeadSpec {
+        kind: HeadKind::Regression,
+        grip_bins: 0,
+        ..spec_7d()?
+    };
     let mut seeds = Vec::new();
-    for spec in [HeadSpec::example()?, spec_7d()?, minimal] {
+    for spec in [HeadSpec::example()?, spec_7d()?, minimal, regression] {
         let p = params(spec.param_count()?);
         let mut file = vec![0u8; format::encoded_len(&spec)?];
         format::encode_into(&spec, &p, &mut file)?;
