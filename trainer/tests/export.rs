@@ -1,9 +1,11 @@
 //! `export_torch` / `import_torch`: lossless round trips, the published PyTorch names and
 //! shapes, and every error path.
 
+mod common;
+
+use common::TempDir;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use actionmap_core::spec::HeadKind;
 use actionmap_core::{
@@ -14,33 +16,6 @@ use actionmap_trainer::export::{
 };
 use actionmap_trainer::model::Model;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
-
-/// A fresh folder under the system temp dir, removed on drop.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(name: &str) -> TempDir {
-        static COUNTER: AtomicUsize = AtomicUsize::new(0);
-        let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-        let dir = std::env::temp_dir().join(format!(
-            "actionmap-export-test-{name}-{}-{n}",
-            std::process::id()
-        ));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        TempDir(dir)
-    }
-
-    fn path(&self, file: &str) -> PathBuf {
-        self.0.join(file)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
 
 /// A small head: H = 6, trunk 10 wide with 2 blocks, 4x3x2 translation and 3x3x3 rotation grids.
 fn spec(kind: HeadKind, layout: ActionLayout, input: InputMode) -> HeadSpec {

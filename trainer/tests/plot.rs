@@ -1,7 +1,9 @@
 //! The PNG figures: written, valid PNG of the documented size, and typed errors.
 
-use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
+mod common;
+
+use common::TempDir;
+use std::path::Path;
 
 use actionmap_core::spec::HeadKind;
 use actionmap_core::{
@@ -10,33 +12,6 @@ use actionmap_core::{
 use actionmap_trainer::model::Model;
 use actionmap_trainer::plot::{heatmaps, heatmaps_size, loss_curve, PlotError, LOSS_CURVE_SIZE};
 use actionmap_trainer::train::CurvePoint;
-
-/// A fresh folder under the system temp dir, removed on drop.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(name: &str) -> TempDir {
-        static COUNTER: AtomicUsize = AtomicUsize::new(0);
-        let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-        let dir = std::env::temp_dir().join(format!(
-            "actionmap-plot-test-{name}-{}-{n}",
-            std::process::id()
-        ));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        TempDir(dir)
-    }
-
-    fn path(&self, file: &str) -> PathBuf {
-        self.0.join(file)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
 
 /// Decodes a PNG fully; returns (width, height, RGB pixels).
 fn decode(path: &Path) -> (u32, u32, Vec<u8>) {
