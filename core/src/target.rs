@@ -50,7 +50,6 @@ fn blob_1d(axis: &Axis, center: f32, sigma: f32, out: &mut [f32; MAX_AXIS_BINS])
     // Subtracting the smallest squared distance keeps the largest weight at exp(0) = 1. The bins
     // at that distance get exactly 1, so a sigma whose square underflows (inv = -inf) or
     // overflows (inv = -0) never forms 0 * inf.
-    let mut total = 0.0;
     for w in out.iter_mut().take(n) {
         let x = *w - dmin;
         *w = if x > 0.0 {
@@ -58,12 +57,25 @@ fn blob_1d(axis: &Axis, center: f32, sigma: f32, out: &mut [f32; MAX_AXIS_BINS])
         } else {
             1.0
         };
-        total += *w;
+    }
+    // Weights below 1e-10 of the peak are flushed to 0 (then renormalized): a product of three
+    // normalized factors (each >= 1e-10 / 256) then stays a normal float or is exactly 0.
+    // Subnormal products cost ~100x per operation on x86 in the loss passes; the change of any
+    // mass is below 1e-10 * n.
+    let mut kept = 0.0;
+    for w in out.iter_mut().take(n) {
+        if *w < FLUSH {
+            *w = 0.0;
+        }
+        kept += *w;
     }
     for w in out.iter_mut().take(n) {
-        *w /= total;
+        *w /= kept;
     }
 }
+
+/// Relative weight below which a 1-D factor is 0 (the largest weight is 1 before normalizing).
+const FLUSH: f32 = 1e-10;
 
 impl Blob {
     /// The target for a ground-truth point `a` (normalized units) with width `sigma`.
@@ -159,6 +171,9 @@ impl Blob {
         let fz = self.factor(2);
         let mut total = 0.0;
         for (row, gxy) in z.chunks_exact(self.shape[2].max(1)).zip(self.pairs()) {
+            if gxy == 0.0 {
+                continue;
+            }
             // A bin without target mass adds nothing, even where `v - shift` overflows to -inf.
             let r: f32 = row
                 .iter()
