@@ -8,9 +8,7 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use actionmap_core::spec::HeadKind;
-use actionmap_core::{
-    ActionLayout, Axis, AxisNorm, Decoder, Grid3, GripperMap, HeadSpec, InputMode,
-};
+use actionmap_core::{ActionLayout, Axis, Decoder, Grid3, GripperMap, HeadSpec, InputMode};
 use actionmap_trainer::export::{
     export_torch, import_torch, ExportError, ROT_CENTERS, SPEC_KEY, TRANS_CENTERS,
 };
@@ -19,24 +17,8 @@ use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 
 /// A small head: H = 6, trunk 10 wide with 2 blocks, 4x3x2 translation and 3x3x3 rotation grids.
 fn spec(kind: HeadKind, layout: ActionLayout, input: InputMode) -> HeadSpec {
-    let stats = [
-        (-0.4, 0.6),
-        (-1.0, 0.5),
-        (0.0, 2.0),
-        (-0.2, 0.3),
-        (-0.5, 0.1),
-        (-0.3, 0.3),
-        (-1.0, 1.0),
-    ];
     let heatmap = kind == HeadKind::Heatmap;
-    let mut norm: heapless::Vec<AxisNorm, 7> = stats
-        .iter()
-        .take(layout.dim())
-        .map(|&(a, b)| AxisNorm::new(a, b).unwrap())
-        .collect();
-    if let Some(g) = layout.grip() {
-        norm[g] = AxisNorm::IDENTITY;
-    }
+    let norm = common::test_norm(layout);
     HeadSpec {
         kind,
         layout,

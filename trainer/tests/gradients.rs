@@ -3,31 +3,15 @@
 
 use actionmap_core::spec::{HeadKind, Kind, Param};
 use actionmap_core::synth::Rng;
-use actionmap_core::{
-    ActionLayout, Axis, AxisNorm, Decoder, Grid3, GripperMap, HeadSpec, InputMode,
-};
+use actionmap_core::{ActionLayout, Axis, Decoder, Grid3, GripperMap, HeadSpec, InputMode};
 use actionmap_trainer::model::{Batch, Cache, Model};
+
+mod common;
 
 /// A tiny head: trunk 12 wide with two blocks, 4x4x3 translation and 3x3x3 rotation grids.
 fn spec(kind: HeadKind, layout: ActionLayout, input: InputMode, grip_bins: u8) -> HeadSpec {
-    let norm = [
-        (-0.4, 0.6),
-        (-1.0, 0.5),
-        (0.0, 2.0),
-        (-0.2, 0.3),
-        (-0.5, 0.1),
-        (-0.3, 0.3),
-        (-1.0, 1.0),
-    ];
     let heatmap = kind == HeadKind::Heatmap;
-    let mut norm: heapless::Vec<AxisNorm, 7> = norm
-        .iter()
-        .take(layout.dim())
-        .map(|&(a, b)| AxisNorm::new(a, b).unwrap())
-        .collect();
-    if let Some(g) = layout.grip() {
-        norm[g] = AxisNorm::IDENTITY;
-    }
+    let norm = common::test_norm(layout);
     HeadSpec {
         kind,
         layout,

@@ -6,9 +6,7 @@ use common::TempDir;
 use std::path::Path;
 
 use actionmap_core::spec::HeadKind;
-use actionmap_core::{
-    ActionLayout, Axis, AxisNorm, Decoder, Grid3, GripperMap, HeadSpec, InputMode,
-};
+use actionmap_core::{ActionLayout, Axis, Decoder, Grid3, GripperMap, HeadSpec, InputMode};
 use actionmap_trainer::model::Model;
 use actionmap_trainer::plot::{heatmaps, heatmaps_size, loss_curve, PlotError, LOSS_CURVE_SIZE};
 use actionmap_trainer::train::CurvePoint;
@@ -135,22 +133,7 @@ fn loss_curve_errors_are_typed() {
 
 fn spec(kind: HeadKind, layout: ActionLayout) -> HeadSpec {
     let heatmap = kind == HeadKind::Heatmap;
-    let mut norm: heapless::Vec<AxisNorm, 7> = [
-        (-0.4, 0.6),
-        (-1.0, 0.5),
-        (0.0, 2.0),
-        (-0.2, 0.3),
-        (-0.5, 0.1),
-        (-0.3, 0.3),
-        (-1.0, 1.0),
-    ]
-    .iter()
-    .take(layout.dim())
-    .map(|&(a, b)| AxisNorm::new(a, b).unwrap())
-    .collect();
-    if let Some(g) = layout.grip() {
-        norm[g] = AxisNorm::IDENTITY;
-    }
+    let norm = common::test_norm(layout);
     HeadSpec {
         kind,
         layout,

@@ -107,3 +107,27 @@ pub fn values(n: usize, seed: u64) -> Vec<f32> {
     let mut rng = actionmap_core::synth::Rng::new(seed);
     (0..n).map(|_| rng.range(-1.0, 1.0)).collect()
 }
+
+/// q01 / q99 per dimension of `layout` for the tests' small heads (the gripper's entry identity).
+pub fn test_norm(
+    layout: actionmap_core::ActionLayout,
+) -> heapless::Vec<actionmap_core::AxisNorm, 7> {
+    let stats = [
+        (-0.4, 0.6),
+        (-1.0, 0.5),
+        (0.0, 2.0),
+        (-0.2, 0.3),
+        (-0.5, 0.1),
+        (-0.3, 0.3),
+        (-1.0, 1.0),
+    ];
+    let mut norm: heapless::Vec<actionmap_core::AxisNorm, 7> = stats
+        .iter()
+        .take(layout.dim())
+        .map(|&(a, b)| actionmap_core::AxisNorm::new(a, b).unwrap())
+        .collect();
+    if let Some(g) = layout.grip() {
+        norm[g] = actionmap_core::AxisNorm::IDENTITY;
+    }
+    norm
+}
