@@ -356,9 +356,7 @@ fn run(cli: Cli) -> Result<(), TrainError> {
             json,
             batch,
         } => {
-            let model = read_weights(&head)?;
-            let ds = Dataset::open(&features)?;
-            check_compatible(&model, &ds)?;
+            let (model, ds) = head_and_data(&head, &features)?;
             let idx: Vec<usize> = (0..ds.n).collect();
             let report = evaluate(&model, &ds, &idx, batch)?;
             println!("{}", report.markdown(&model));
@@ -382,9 +380,7 @@ fn run(cli: Cli) -> Result<(), TrainError> {
             batch,
             logits,
         } => {
-            let model = read_weights(&head)?;
-            let ds = Dataset::open(&features)?;
-            check_compatible(&model, &ds)?;
+            let (model, ds) = head_and_data(&head, &features)?;
             let idx: Vec<usize> = (0..ds.n).collect();
             let d = decoder.unwrap_or(model.spec.decoder);
             if logits {
@@ -573,6 +569,17 @@ fn inspect_json(model: &actionmap_trainer::model::Model) -> serde_json::Value {
         "gripper": { "open": s.gripper.open, "close": s.gripper.close },
         "params": model.params.len(),
     })
+}
+
+/// The head at `head` and the features at `features`, checked to fit each other.
+fn head_and_data(
+    head: &Path,
+    features: &Path,
+) -> Result<(actionmap_trainer::model::Model, Dataset), TrainError> {
+    let model = read_weights(head)?;
+    let ds = Dataset::open(features)?;
+    check_compatible(&model, &ds)?;
+    Ok((model, ds))
 }
 
 fn check_compatible(

@@ -195,13 +195,7 @@ impl Model {
             self.p(Param::InNorm, Kind::Bias),
         );
         layers::layer_norm(&cache.x0, h, g0, b0, &mut cache.ln0, &mut cache.norm0);
-        layers::linear(
-            &cache.ln0,
-            h,
-            self.p(Param::InProj, Kind::Weight),
-            self.p(Param::InProj, Kind::Bias),
-            &mut cache.a0,
-        );
+        self.linear(Param::InProj, &cache.ln0, h, &mut cache.a0);
         layers::relu(&mut cache.a0);
         cache.out.clone_from(&cache.a0);
         cache
@@ -214,11 +208,7 @@ impl Model {
                 self.p(Param::BlockNorm(i), Kind::Bias),
             );
             layers::layer_norm(&cache.out, d, g, b, &mut bc.ln, &mut bc.norm);
-            let (w, bias) = (
-                self.p(Param::BlockLinear(i), Kind::Weight),
-                self.p(Param::BlockLinear(i), Kind::Bias),
-            );
-            layers::linear(&bc.ln, d, w, bias, &mut bc.v);
+            self.linear(Param::BlockLinear(i), &bc.ln, d, &mut bc.v);
             layers::relu(&mut bc.v);
             cache
                 .out
@@ -228,51 +218,18 @@ impl Model {
         }
         match s.kind {
             HeadKind::Heatmap => {
-                let th = s.trans_hidden as usize;
-                layers::linear(
-                    &cache.out,
-                    d,
-                    self.p(Param::TransHidden, Kind::Weight),
-                    self.p(Param::TransHidden, Kind::Bias),
-                    &mut cache.ht,
-                );
-                layers::relu(&mut cache.ht);
-                layers::linear(
-                    &cache.ht,
-                    th,
-                    self.p(Param::TransOut, Kind::Weight),
-                    self.p(Param::TransOut, Kind::Bias),
-                    &mut cache.lt,
-                );
+                let (th, rh) = (s.trans_hidden as usize, s.rot_hidden as usize);
+                let (out, ht, lt) = (&cache.out, &mut cache.ht, &mut cache.lt);
+                self.branch_forward(Param::TransHidden, Param::TransOut, out, th, ht, lt);
                 if s.rot_grid.is_some() {
-                    let rh = s.rot_hidden as usize;
-                    layers::linear(
-                        &cache.out,
-                        d,
-                        self.p(Param::RotHidden, Kind::Weight),
-                        self.p(Param::RotHidden, Kind::Bias),
-                        &mut cache.hr,
-                    );
-                    layers::relu(&mut cache.hr);
-                    layers::linear(
-                        &cache.hr,
-                        rh,
-                        self.p(Param::RotOut, Kind::Weight),
-                        self.p(Param::RotOut, Kind::Bias),
-                        &mut cache.lr,
-                    );
+                    let (hr, lr) = (&mut cache.hr, &mut cache.lr);
+                    self.branch_forward(Param::RotHidden, Param::RotOut, out, rh, hr, lr);
                 } else {
                     cache.lr.clear();
                     cache.lr.resize(rows, 0.0);
                 }
                 if s.grip_bins > 0 {
-                    layers::linear(
-                        &cache.out,
-                        d,
-                        self.p(Param::Grip, Kind::Weight),
-                        self.p(Param::Grip, Kind::Bias),
-                        &mut cache.lg,
-                    );
+                    self.linear(Param::Grip, &cache.out, d, &mut cache.lg);
                 } else {
                     cache.lg.clear();
                     cache.lg.resize(rows, 0.0);
@@ -284,13 +241,7 @@ impl Model {
                     self.p(Param::OutNorm, Kind::Bias),
                 );
                 layers::layer_norm(&cache.out, d, g, b, &mut cache.on, &mut cache.norm_out);
-                layers::linear(
-                    &cache.on,
-                    d,
-                    self.p(Param::Out, Kind::Weight),
-                    self.p(Param::Out, Kind::Bias),
-                    &mut cache.lg,
-                );
+                self.linear(Param::Out, &cache.on, d, &mut cache.lg);
             }
         }
     }
@@ -517,6 +468,32 @@ impl Model {
         } else {
             layers::layer_norm_backward(&dln0, h, g, &cache.norm0, dg, db, None);
         }
+    }
+
+    /// `y = x W^T + b` with `param`'s weight and bias; `x` is `[rows, i]`.
+    fn linear(&self, param: Param, x: &[f32], i: usize, y: &mut Vec<f32>) {
+        layers::linear(
+            x,
+            i,
+            self.p(param, Kind::Weight),
+            self.p(param, Kind::Bias),
+            y,
+        );
+    }
+
+    /// `trunk -> Linear -> ReLU (hidden, width hw) -> Linear -> logits`.
+    fn branch_forward(
+        &self,
+        hid_p: Param,
+        out_p: Param,
+        trunk: &[f32],
+        hw: usize,
+        hidden: &mut Vec<f32>,
+        logits: &mut Vec<f32>,
+    ) {
+        self.linear(hid_p, trunk, self.spec.hidden as usize, hidden);
+        layers::relu(hidden);
+        self.linear(out_p, hidden, hw, logits);
     }
 
     /// Backward of `out -> Linear -> ReLU -> Linear -> logits`; `dlogits` are the logits'
