@@ -2,7 +2,8 @@
 //!
 //! For one chunk slot and one branch, `CE(z, q) = logsumexp(z) - sum_b q(b) z(b)` and
 //! `dCE/dz = softmax(z) - q`. Both are formed from the separable [`Blob`] without a dense target;
-//! the trainer calls exactly these functions.
+//! the trainer calls exactly these functions. The exponentials are [`math::exp_fast`] (within an
+//! ulp of `libm::expf`): in the trainer's step, `libm::expf` took 40% of the CPU default's time.
 //!
 //! ```
 //! use actionmap_core::{Axis, Grid3, Blob, loss};
@@ -33,36 +34,28 @@ pub fn soft_cross_entropy(z: &[f32], q: &Blob) -> Result<f32> {
 /// Replaces `z` by `e^(z - m)` and returns the sum, in the lane order of [`exp_sum_shifted`]
 /// (so the gradient's normalizer is exactly the loss's).
 fn exp_in_place_sum(z: &mut [f32], m: f32) -> f32 {
-    let mut acc = [0.0f32; 8];
-    let mut chunks = z.chunks_exact_mut(8);
-    for c in chunks.by_ref() {
-        for (a, x) in acc.iter_mut().zip(c) {
-            *x = libm::expf(*x - m);
-            *a += *x;
-        }
+    // A plain map loop, so the exponential vectorizes; the sum is a second pass over data
+    // still in cache.
+    for x in z.iter_mut() {
+        *x = math::exp_fast(*x - m);
     }
-    for (a, x) in acc.iter_mut().zip(chunks.into_remainder()) {
-        *x = libm::expf(*x - m);
-        *a += *x;
-    }
-    acc.iter().sum()
+    math::sum(z)
 }
 
-/// `sum e^(z - m)`, in the eight lanes of [`math::sum`], so that it equals the total that
-/// [`soft_cross_entropy_grad`] forms.
+/// `sum e^(z - m)`, equal to [`exp_in_place_sum`]'s total, without writing `z`.
 fn exp_sum_shifted(z: &[f32], m: f32) -> f32 {
-    let mut acc = [0.0f32; 8];
-    let chunks = z.chunks_exact(8);
-    let tail = chunks.remainder();
-    for c in chunks {
-        for (a, &x) in acc.iter_mut().zip(c) {
-            *a += libm::expf(x - m);
+    // Blocks a multiple of the lane count long keep every element in the lane `math::sum`
+    // gives it, so both totals round identically.
+    const BLOCK: usize = 256;
+    let mut buf = [0.0f32; BLOCK];
+    let mut lanes = math::Lanes::default();
+    for c in z.chunks(BLOCK) {
+        for (e, &x) in buf.iter_mut().zip(c) {
+            *e = math::exp_fast(x - m);
         }
+        lanes.add(buf.get(..c.len()).unwrap_or_default());
     }
-    for (a, &x) in acc.iter_mut().zip(tail) {
-        *a += libm::expf(x - m);
-    }
-    acc.iter().sum()
+    lanes.total()
 }
 
 /// Soft cross-entropy of `z` against `q`; overwrites `z` with `scale * (softmax(z) - q)`, the
@@ -86,7 +79,7 @@ pub fn one_hot_cross_entropy_grad(z: &mut [f32], label: usize, scale: f32) -> Re
     let inv = 1.0 / total;
     for (i, v) in z.iter_mut().enumerate() {
         let hot = if i == label { 1.0 } else { 0.0 };
-        *v = scale * (libm::expf(*v - m) * inv - hot);
+        *v = scale * (math::exp_fast(*v - m) * inv - hot);
     }
     Ok(libm::logf(total) - zl)
 }

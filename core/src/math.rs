@@ -24,11 +24,11 @@ const LANES: usize = 8;
 /// Which exponential the soft decoders and the loss use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub enum Exp {
-    /// `libm::expf`, correctly rounded to within 1 ulp; the trainer's path.
+    /// `libm::expf`, correctly rounded to within 1 ulp.
     #[default]
     Exact,
-    /// [`exp_fast`]: branch-free single-precision `exp`, a few ulp from `libm::expf` and
-    /// several times faster (measured in the decode benchmark).
+    /// [`exp_fast`]: branch-free single-precision `exp`, within 1 ulp of `libm::expf` and
+    /// several times faster (measured in the decode benchmark); the training loss's.
     Fast,
 }
 
@@ -194,18 +194,37 @@ pub fn check_finite(z: &[f32], what: What) -> Result<()> {
 
 /// Sum of the elements, in eight lanes.
 pub fn sum(z: &[f32]) -> f32 {
-    let mut acc = [0.0f32; LANES];
-    let chunks = z.chunks_exact(LANES);
-    let tail = chunks.remainder();
-    for c in chunks {
-        for (a, &x) in acc.iter_mut().zip(c) {
+    let mut lanes = Lanes::default();
+    lanes.add(z);
+    lanes.total()
+}
+
+/// A running sum in eight lanes: element `i` of a stream goes to lane `i % 8`, so a stream
+/// added in pieces whose lengths are multiples of 8 sums exactly as [`sum`] of the whole.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Lanes([f32; LANES]);
+
+impl Lanes {
+    /// Adds `z` to the lanes, starting at lane 0.
+    #[inline]
+    pub fn add(&mut self, z: &[f32]) {
+        let chunks = z.chunks_exact(LANES);
+        let tail = chunks.remainder();
+        for c in chunks {
+            for (a, &x) in self.0.iter_mut().zip(c) {
+                *a += x;
+            }
+        }
+        for (a, &x) in self.0.iter_mut().zip(tail) {
             *a += x;
         }
     }
-    for (a, &x) in acc.iter_mut().zip(tail) {
-        *a += x;
+
+    /// The total of the lanes, in lane order.
+    #[inline]
+    pub fn total(&self) -> f32 {
+        self.0.iter().sum()
     }
-    acc.iter().sum()
 }
 
 /// Dot product of two equally long slices (extra elements of the longer one are ignored).

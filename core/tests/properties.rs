@@ -748,7 +748,9 @@ proptest! {
         let mut lq = vec![0.0f32; g.bins()];
         q.fill(&mut lq).unwrap();
         let qd: Vec<f64> = lq.iter().map(|&v| f64::from(v)).collect();
-        lq.iter_mut().for_each(|v| *v = v.ln());
+        // The target flushes negligible bins to exactly 0; their logit is the least normal
+        // float's log (their softmax mass, below 1e-38 each, is below f32 resolution).
+        lq.iter_mut().for_each(|v| *v = v.max(f32::MIN_POSITIVE).ln());
         prop_assert!(lq.iter().all(|v| v.is_finite()));
         let h = q.entropy();
         let ce0 = loss::soft_cross_entropy(&lq, &q).unwrap();
