@@ -21,21 +21,19 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-/// faer's f32 GEMM rate (GFLOP/s) on the shape of the machine facts, 512 x 1024 x 16384.
-fn gemm_rate() -> f64 {
+/// faer's f32 GEMM on the shape of the machine facts, 512 x 1024 x 16384: a closure that runs
+/// one product and returns its rate in GFLOP/s.
+fn gemm_probe() -> impl FnMut() -> f64 {
     let (m, k, n) = (512, 1024, 16384);
     let mut rng = Rng::new(1);
     let a: Vec<f32> = (0..m * k).map(|_| rng.normal()).collect();
     let b: Vec<f32> = (0..k * n).map(|_| rng.normal()).collect();
     let mut c = vec![0.0f32; m * n];
-    let times: Vec<f64> = (0..7)
-        .map(|_| {
-            let t = Instant::now();
-            gemm(&mut c, M::new(&a, m, k), M::new(&b, k, n), false);
-            t.elapsed().as_secs_f64()
-        })
-        .collect();
-    2.0 * (m * k * n) as f64 / median(times) / 1e9
+    move || {
+        let t = Instant::now();
+        gemm(&mut c, M::new(&a, m, k), M::new(&b, k, n), false);
+        2.0 * (m * k * n) as f64 / t.elapsed().as_secs_f64() / 1e9
+    }
 }
 
 fn peak_rss_mb() -> f64 {
@@ -92,7 +90,10 @@ fn main() {
         actions: &actions,
         rows,
     };
-    let mut times = Vec::new();
+    // Steps and GEMM probes alternate, so both see the same load on a shared machine; the
+    // first step (allocation, page faults) is not timed.
+    let mut probe = gemm_probe();
+    let (mut times, mut rates) = (Vec::new(), Vec::new());
     for i in 0..steps + 1 {
         let start = Instant::now();
         model
@@ -101,9 +102,9 @@ fn main() {
         opt.step(&mut model.params, &grads, 5e-4);
         if i > 0 {
             times.push(start.elapsed().as_secs_f64());
+            rates.push(probe());
         }
     }
-    let step = median(times);
     // Linear layers: forward 2*rows*in*out, backward dW and dX 2*rows*in*out each.
     let layers = [
         (h, hidden),
@@ -119,15 +120,23 @@ fn main() {
         .iter()
         .map(|&(i, o)| 6.0 * (rows * i * o) as f64)
         .sum();
-    let rate = gemm_rate();
+    // Each step against the GEMM probe right after it, then the median of those ratios.
+    let percent = median(
+        times
+            .iter()
+            .zip(&rates)
+            .map(|(t, r)| 100.0 * flops / t / 1e9 / r)
+            .collect(),
+    );
+    let rate = median(rates);
+    let step = median(times);
     let params = model.params.len();
     let acts = rows
         * (2 * h + 2 * hidden + 3 * 2 * hidden + th + rh + spec.trans_bins() + spec.rot_bins() + 2);
     let budget_mb = (4 * params * 4 + 4 * acts + 4 * rows * h) as f64 / 1048576.0;
     println!(
-        "{which}\t{params}\t{step:.4}\t{:.1}\t{rate:.1}\t{:.0}\t{:.0}\t{budget_mb:.0}",
+        "{which}\t{params}\t{step:.4}\t{:.1}\t{rate:.1}\t{percent:.0}\t{:.0}\t{budget_mb:.0}",
         flops / step / 1e9,
-        100.0 * flops / step / 1e9 / rate,
         peak_rss_mb()
     );
 }

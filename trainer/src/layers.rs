@@ -40,8 +40,8 @@ pub fn layer_norm(
     y.par_chunks_mut(n).for_each(|row| nn::affine(row, g, b));
 }
 
-/// Backward of [`layer_norm`]: accumulates `dg`, `db`, and writes (or with `true`, adds) `dx`
-/// when asked.
+/// Backward of [`layer_norm`]: writes `dg`, `db`, and writes (or with `true`, adds) `dx` when
+/// asked.
 pub fn layer_norm_backward(
     dy: &[f32],
     n: usize,
@@ -52,6 +52,8 @@ pub fn layer_norm_backward(
     dx: Option<(&mut [f32], bool)>,
 ) {
     // Parameter gradients: column sums over rows, in a fixed order for determinism.
+    dg.fill(0.0);
+    db.fill(0.0);
     for (dyr, xr) in dy.chunks_exact(n).zip(cache.xhat.chunks_exact(n)) {
         for (((dgj, dbj), &d), &xh) in dg.iter_mut().zip(db.iter_mut()).zip(dyr).zip(xr) {
             *dgj += d * xh;
@@ -84,15 +86,13 @@ pub fn linear(x: &[f32], i: usize, w: &[f32], b: &[f32], y: &mut Vec<f32>) {
     let rows = x.len() / i;
     let o = b.len();
     y.resize(rows * o, 0.0);
-    gemm(y, M::new(x, rows, i), M::new(w, o, i).t(), false);
-    y.par_chunks_mut(o).for_each(|row| {
-        for (v, &bb) in row.iter_mut().zip(b) {
-            *v += bb;
-        }
-    });
+    // The bias first, then the product accumulated onto it: one pass over `y` fewer than
+    // adding the bias afterwards (the logits are the step's largest tensor).
+    y.par_chunks_mut(o).for_each(|row| row.copy_from_slice(b));
+    gemm(y, M::new(x, rows, i), M::new(w, o, i).t(), true);
 }
 
-/// Backward of [`linear`]: `dW += dy^T x`, `db += colsum(dy)`, and `dx (+)= dy W` if asked.
+/// Backward of [`linear`]: `dW = dy^T x`, `db = colsum(dy)`, and `dx (+)= dy W` if asked.
 pub fn linear_backward(
     dy: &[f32],
     x: &[f32],
@@ -104,9 +104,9 @@ pub fn linear_backward(
 ) {
     let o = db.len();
     let rows = dy.len() / o;
-    gemm(dw, M::new(dy, rows, o).t(), M::new(x, rows, i), true);
+    gemm(dw, M::new(dy, rows, o).t(), M::new(x, rows, i), false);
     let ones = vec![1.0f32; rows];
-    gemm(db, M::new(&ones, 1, rows), M::new(dy, rows, o), true);
+    gemm(db, M::new(&ones, 1, rows), M::new(dy, rows, o), false);
     if let Some((dx, add)) = dx {
         gemm(dx, M::new(dy, rows, o), M::new(w, o, i), add);
     }

@@ -255,7 +255,7 @@ impl Model {
     ) -> actionmap_core::Result<Loss> {
         self.forward(batch, cache);
         let loss = self.output_grad(batch, cache)?;
-        grads.fill(0.0);
+        // Every gradient is written, never accumulated, so `grads` needs no zeroing pass.
         self.backward(cache, grads);
         Ok(loss)
     }
@@ -347,9 +347,6 @@ impl Model {
         }
     }
 
-    pub fn backward_pub(&self, cache: &mut Cache, grads: &mut [f32]) {
-        self.backward(cache, grads)
-    }
     fn backward(&self, cache: &mut Cache, grads: &mut [f32]) {
         let s = &self.spec;
         let (h, d) = (s.in_dim as usize, s.hidden as usize);
@@ -459,6 +456,7 @@ impl Model {
             layers::layer_norm_backward(&dln0, h, g, &cache.norm0, dg, db, Some((&mut dx0, false)));
             let e = self.find(Param::SlotEmbed, Kind::Weight);
             let de = &mut grads[e.offset..e.offset + e.len()];
+            de.fill(0.0);
             let t = s.chunk();
             for (r, row) in dx0.chunks_exact(h).enumerate() {
                 for (o, &v) in de[(r % t) * h..][..h].iter_mut().zip(row) {
