@@ -56,6 +56,19 @@ fn need(what: What, expected: usize, actual: usize) -> Result<()> {
     }
 }
 
+/// A buffer of `actual` elements where at least `expected` are needed.
+fn at_least(what: What, expected: usize, actual: usize) -> Result<()> {
+    if actual >= expected {
+        Ok(())
+    } else {
+        Err(Error::Length {
+            what,
+            expected,
+            actual,
+        })
+    }
+}
+
 /// Copies `src` into `dst` element by element (lengths are checked by the caller).
 fn copy(dst: &mut [f32], src: &[f32]) {
     for (d, &s) in dst.iter_mut().zip(src) {
@@ -116,31 +129,52 @@ impl<'a> Head<'a> {
     }
 
     /// Runs all `T` slots of a heatmap head: `features` is `[T, H]` (per slot) or `[H]` (per
-    /// observation).
+    /// observation); `scratch` holds at least [`HeadSpec::scratch_len`] elements.
     pub fn forward(&self, features: &[f32], scratch: &mut [f32], out: LogitsMut<'_>) -> Result<()> {
         let s = &self.spec;
+        self.check_heatmap(s.chunk(), &out)?;
         need(What::Features, s.feature_len(), features.len())?;
-        need(
-            What::Translation,
-            s.chunk() * s.trans_bins(),
-            out.trans.len(),
-        )?;
-        need(What::Rotation, s.chunk() * s.rot_bins(), out.rot.len())?;
-        need(What::Gripper, s.chunk() * s.grip_bins(), out.grip.len())?;
-        let (nt, nr, ng) = (s.trans_bins(), s.rot_bins(), s.grip_bins());
+        at_least(What::Scratch, s.scratch_len(), scratch.len())?;
+        let (h, d) = (s.in_dim as usize, s.hidden as usize);
+        let (th, rh) = (s.trans_hidden as usize, s.rot_hidden as usize);
+        let short = Error::Length {
+            what: What::Scratch,
+            expected: s.scratch_len(),
+            actual: scratch.len(),
+        };
+        let (trunk, rest) = scratch.split_at_mut_checked(h + 2 * d).ok_or(short)?;
+        let (hid_t, rest) = rest.split_at_mut_checked(s.chunk() * th).ok_or(short)?;
+        let rot_len = if s.rot_grid.is_some() {
+            s.chunk() * rh
+        } else {
+            0
+        };
+        let hid_r = rest.get_mut(..rot_len).ok_or(short)?;
+        let ng = s.grip_bins();
         for t in 0..s.chunk() {
-            let slot = LogitsMut {
-                trans: out.trans.get_mut(t * nt..(t + 1) * nt).unwrap_or(&mut []),
-                rot: out.rot.get_mut(t * nr..(t + 1) * nr).unwrap_or(&mut []),
-                grip: out.grip.get_mut(t * ng..(t + 1) * ng).unwrap_or(&mut []),
-            };
-            self.forward_slot(t, features, scratch, slot)?;
+            let (act, _) = self.trunk(t, features, trunk)?;
+            let hid = hid_t.get_mut(t * th..(t + 1) * th).unwrap_or(&mut []);
+            self.linear(Param::TransHidden, act, hid, true);
+            if let Some(hid) = hid_r.get_mut(t * rh..(t + 1) * rh) {
+                self.linear(Param::RotHidden, act, hid, true);
+            }
+            if let Some(grip) = out.grip.get_mut(t * ng..(t + 1) * ng) {
+                self.linear(Param::Grip, act, grip, false);
+            }
         }
+        // The output layers, the head's largest matrices, for all slots at once.
+        let rows = |p: Param, x: &[f32], y: &mut [f32]| {
+            let (w, b) = (self.tensor(p, Kind::Weight), self.tensor(p, Kind::Bias));
+            nn::linear_rows(w, b, x, y, false);
+        };
+        rows(Param::TransOut, hid_t, out.trans);
+        rows(Param::RotOut, hid_r, out.rot);
         Ok(())
     }
 
     /// Runs slot `t` of a heatmap head only, writing `[bins]` per branch; lets a controller
-    /// spread a chunk's work over several ticks.
+    /// spread a chunk's work over several ticks. `scratch` holds at least
+    /// [`HeadSpec::slot_scratch_len`] elements.
     pub fn forward_slot(
         &self,
         t: usize,
@@ -149,14 +183,9 @@ impl<'a> Head<'a> {
         out: LogitsMut<'_>,
     ) -> Result<()> {
         let s = &self.spec;
-        if s.kind != HeadKind::Heatmap {
-            return Err(Error::Shape {
-                what: "a regression head has no heatmaps: use forward_regression",
-            });
-        }
-        need(What::Translation, s.trans_bins(), out.trans.len())?;
-        need(What::Rotation, s.rot_bins(), out.rot.len())?;
-        need(What::Gripper, s.grip_bins(), out.grip.len())?;
+        self.check_heatmap(1, &out)?;
+        need(What::Features, s.feature_len(), features.len())?;
+        at_least(What::Scratch, s.slot_scratch_len(), scratch.len())?;
         let (act, branch) = self.trunk(t, features, scratch)?;
         let hid = branch.get_mut(..s.trans_hidden as usize).unwrap_or(&mut []);
         self.linear(Param::TransHidden, act, hid, true);
@@ -170,6 +199,19 @@ impl<'a> Head<'a> {
             self.linear(Param::Grip, act, out.grip, false);
         }
         Ok(())
+    }
+
+    /// Checks that this is a heatmap head and `out` holds `slots` slots of every branch.
+    fn check_heatmap(&self, slots: usize, out: &LogitsMut<'_>) -> Result<()> {
+        let s = &self.spec;
+        if s.kind != HeadKind::Heatmap {
+            return Err(Error::Shape {
+                what: "a regression head has no heatmaps: use forward_regression",
+            });
+        }
+        need(What::Translation, slots * s.trans_bins(), out.trans.len())?;
+        need(What::Rotation, slots * s.rot_bins(), out.rot.len())?;
+        need(What::Gripper, slots * s.grip_bins(), out.grip.len())
     }
 
     /// Runs all `T` slots of a regression (L1) head: `out` receives the normalized actions
@@ -188,6 +230,8 @@ impl<'a> Head<'a> {
         }
         let dim = s.layout.dim();
         need(What::Output, s.chunk() * dim, out.len())?;
+        need(What::Features, s.feature_len(), features.len())?;
+        at_least(What::Scratch, s.scratch_len(), scratch.len())?;
         for (t, row) in out.chunks_exact_mut(dim).enumerate() {
             let (act, _) = self.trunk(t, features, scratch)?;
             self.layer_norm(Param::OutNorm, act);
@@ -196,7 +240,8 @@ impl<'a> Head<'a> {
         Ok(())
     }
 
-    /// The trunk for slot `t`: returns its output and the rest of the scratch.
+    /// The trunk for slot `t`: returns its output and the rest of the scratch (the callers
+    /// have checked the lengths of `features` and `scratch`).
     fn trunk<'s>(
         &self,
         t: usize,
@@ -204,8 +249,6 @@ impl<'a> Head<'a> {
         scratch: &'s mut [f32],
     ) -> Result<(&'s mut [f32], &'s mut [f32])> {
         let s = &self.spec;
-        need(What::Features, s.feature_len(), features.len())?;
-        need(What::Scratch, s.scratch_len(), scratch.len())?;
         if t >= s.chunk() {
             return Err(Error::Length {
                 what: What::Features,
@@ -216,7 +259,7 @@ impl<'a> Head<'a> {
         let (h, d) = (s.in_dim as usize, s.hidden as usize);
         let short = Error::Length {
             what: What::Scratch,
-            expected: s.scratch_len(),
+            expected: h + 2 * d,
             actual: scratch.len(),
         };
         let (x, rest) = scratch.split_at_mut_checked(h).ok_or(short)?;

@@ -50,6 +50,27 @@ pub fn linear(w: &[f32], b: &[f32], x: &[f32], y: &mut [f32], relu: bool) {
     }
 }
 
+/// [`linear`] for every row `x_t` of `x` (`[T, in]`) into the rows of `y` (`[T, out]`), reading
+/// `W` once: its rows go in cache-sized blocks past every `x_t`, where `T` separate calls would
+/// stream the whole matrix `T` times. Each output is the same dot product as [`linear`]'s.
+pub fn linear_rows(w: &[f32], b: &[f32], x: &[f32], y: &mut [f32], relu: bool) {
+    // 64 rows of a 256-wide layer are 64 KiB: they stay in L2 while the slots pass.
+    const BLOCK: usize = 64;
+    let n_out = b.len();
+    let n_in = w.len().checked_div(n_out).unwrap_or(0);
+    if n_in == 0 || n_out == 0 {
+        return;
+    }
+    for (k, (wb, bb)) in w.chunks(BLOCK * n_in).zip(b.chunks(BLOCK)).enumerate() {
+        let start = k * BLOCK;
+        for (xt, yt) in x.chunks_exact(n_in).zip(y.chunks_exact_mut(n_out)) {
+            if let Some(yb) = yt.get_mut(start..start + bb.len()) {
+                linear(wb, bb, xt, yb, relu);
+            }
+        }
+    }
+}
+
 /// `x = x + ReLU(W t + b)`: the residual block's update from its normalized input `t`.
 pub fn residual_relu(w: &[f32], b: &[f32], t: &[f32], x: &mut [f32]) {
     for ((xo, row), &bo) in x.iter_mut().zip(w.chunks_exact(t.len().max(1))).zip(b) {

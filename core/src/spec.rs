@@ -386,17 +386,35 @@ impl HeadSpec {
         }
     }
 
-    /// Scratch elements a forward pass needs.
+    /// Scratch elements [`crate::Head::forward`] and [`crate::Head::forward_regression`] need:
+    /// one slot's trunk, plus (heatmap) every slot's branch activations, so that the output
+    /// layers read their weights once per chunk.
     pub fn scratch_len(&self) -> usize {
-        if self.kind == HeadKind::Regression {
-            return self.in_dim as usize + 2 * self.hidden as usize;
+        let trunk = self.in_dim as usize + 2 * self.hidden as usize;
+        match self.kind {
+            HeadKind::Regression => trunk,
+            HeadKind::Heatmap => {
+                trunk + self.chunk() * (self.trans_hidden as usize + self.rot_hidden_len())
+            }
         }
-        let branch = (self.trans_hidden as usize).max(if self.rot_grid.is_some() {
+    }
+
+    /// Scratch elements [`crate::Head::forward_slot`] needs: one slot's trunk and branch.
+    pub fn slot_scratch_len(&self) -> usize {
+        let trunk = self.in_dim as usize + 2 * self.hidden as usize;
+        match self.kind {
+            HeadKind::Regression => trunk,
+            HeadKind::Heatmap => trunk + (self.trans_hidden as usize).max(self.rot_hidden_len()),
+        }
+    }
+
+    /// The rotation branch's hidden width, 0 without a rotation branch.
+    fn rot_hidden_len(&self) -> usize {
+        if self.rot_grid.is_some() {
             self.rot_hidden as usize
         } else {
             0
-        });
-        self.in_dim as usize + 2 * self.hidden as usize + branch
+        }
     }
 
     /// Every parameter tensor in payload order, with PyTorch names and `[out, in]` shapes.

@@ -15,10 +15,11 @@ use actionmap_core::format::{self, MAGIC, PAYLOAD_ALIGN, PREAMBLE, VERSION};
 use actionmap_core::math::Exp;
 use actionmap_core::norm::quantile_sorted;
 use actionmap_core::spec::{HeadKind, Kind, Param};
+use actionmap_core::synth::Rng;
 use actionmap_core::topk::{argmax, TopK};
 use actionmap_core::{
-    loss, ActionLayout, Axis, AxisNorm, Blob, Decoder, Error, FixedGrid, Grid3, GripperMap, Head,
-    HeadSpec, Heatmap, InputMode, LogitsMut, ABLATION,
+    loss, nn, ActionLayout, Axis, AxisNorm, Blob, Decoder, Error, FixedGrid, Grid3, GripperMap,
+    Head, HeadSpec, Heatmap, InputMode, LogitsMut, ABLATION,
 };
 
 // ---------------------------------------------------------------------------------------------
@@ -1513,13 +1514,16 @@ fn tensors_have_pytorch_names_shapes_and_offsets() {
     assert_eq!(off, 1210);
     assert_eq!(s7.param_count().unwrap(), 1210);
     assert_eq!(s7.feature_len(), 4);
-    assert_eq!(s7.scratch_len(), 4 + 2 * 3 + 5);
+    // forward: one trunk (4 + 2 * 3) and both slots' branches (2 + 5 each); one slot: the wider.
+    assert_eq!(s7.scratch_len(), 4 + 2 * 3 + 2 * (2 + 5));
+    assert_eq!(s7.slot_scratch_len(), 4 + 2 * 3 + 5);
     assert_eq!(
         (s7.trans_bins(), s7.rot_bins(), s7.grip_bins(), s7.chunk()),
         (125, 125, 2, 2)
     );
     assert_eq!(spec.feature_len(), 2 * 8);
-    assert_eq!(spec.scratch_len(), 8 + 32 + 12);
+    assert_eq!(spec.scratch_len(), 8 + 32 + 2 * 12);
+    assert_eq!(spec.slot_scratch_len(), 8 + 32 + 12);
 }
 
 #[test]
@@ -3018,8 +3022,12 @@ fn regression_forward_checks_inputs() {
             actual: 5
         })
     );
+    // Scratch is a minimum: longer works, shorter is an error.
+    assert!(head
+        .forward_regression(&features, &mut vec![0.0; s.scratch_len() + 1], &mut out)
+        .is_ok());
     assert!(matches!(
-        head.forward_regression(&features, &mut vec![0.0; s.scratch_len() + 1], &mut out),
+        head.forward_regression(&features, &mut vec![0.0; s.scratch_len() - 1], &mut out),
         Err(Error::Length {
             what: What::Scratch,
             ..
@@ -3407,4 +3415,81 @@ fn exp_fast_is_within_one_ulp_of_libm() {
     }
     assert!(exp_fast(f32::NAN).is_nan());
     assert!(exp_fast(88.722_83).is_finite());
+}
+
+#[test]
+fn linear_rows_equals_linear_row_by_row() {
+    // 150 outputs: two full 64-row blocks and a partial one.
+    let (n_in, n_out, t) = (7, 150, 3);
+    let mut rng = Rng::new(11);
+    let w: Vec<f32> = (0..n_in * n_out).map(|_| rng.normal()).collect();
+    let b: Vec<f32> = (0..n_out).map(|_| rng.normal()).collect();
+    let x: Vec<f32> = (0..t * n_in).map(|_| rng.normal()).collect();
+    for relu in [false, true] {
+        let mut y = vec![f32::NAN; t * n_out];
+        nn::linear_rows(&w, &b, &x, &mut y, relu);
+        for (xt, yt) in x.chunks_exact(n_in).zip(y.chunks_exact(n_out)) {
+            let mut want = vec![0.0; n_out];
+            nn::linear(&w, &b, xt, &mut want, relu);
+            assert_eq!(yt, &want[..]);
+        }
+    }
+}
+
+#[test]
+fn forward_equals_forward_slot_bit_for_bit() {
+    for (input, rot) in [
+        (InputMode::PerSlot, false),
+        (InputMode::PerObservation, true),
+    ] {
+        let mut s = HeadSpec::example().unwrap();
+        s.input = input;
+        s.chunk = 3;
+        if rot {
+            s.layout = ActionLayout::XYZ_RPY_G;
+            s.norm = core::iter::repeat_n(AxisNorm::IDENTITY, 7).collect();
+            s.rot_grid = Some(Grid3::cube(Axis::padded(0.0, 1).unwrap(), [5, 5, 5]).unwrap());
+            s.rot_hidden = 9;
+        }
+        let mut rng = Rng::new(5);
+        let params: Vec<f32> = (0..s.param_count().unwrap())
+            .map(|_| 0.3 * rng.normal())
+            .collect();
+        let head = Head::new(s.clone(), &params).unwrap();
+        let features: Vec<f32> = (0..s.feature_len()).map(|_| rng.normal()).collect();
+        let (nt, nr, ng, c) = (s.trans_bins(), s.rot_bins(), s.grip_bins(), s.chunk());
+        let (mut t, mut r, mut g) = (vec![0.0; c * nt], vec![0.0; c * nr], vec![0.0; c * ng]);
+        let mut scratch = vec![0.0; s.scratch_len()];
+        let out = LogitsMut {
+            trans: &mut t,
+            rot: &mut r,
+            grip: &mut g,
+        };
+        head.forward(&features, &mut scratch, out).unwrap();
+        let mut slot_scratch = vec![0.0; s.slot_scratch_len()];
+        for k in 0..c {
+            let (mut ts, mut rs, mut gs) = (vec![0.0; nt], vec![0.0; nr], vec![0.0; ng]);
+            let out = LogitsMut {
+                trans: &mut ts,
+                rot: &mut rs,
+                grip: &mut gs,
+            };
+            head.forward_slot(k, &features, &mut slot_scratch, out)
+                .unwrap();
+            assert_eq!(&t[k * nt..][..nt], &ts[..]);
+            assert_eq!(&r[k * nr..][..nr], &rs[..]);
+            assert_eq!(&g[k * ng..][..ng], &gs[..]);
+        }
+        // forward needs its larger scratch; one slot's is too short for it.
+        let out = LogitsMut {
+            trans: &mut t,
+            rot: &mut r,
+            grip: &mut g,
+        };
+        let short = head.forward(&features, &mut slot_scratch, out);
+        assert!(matches!(
+            short,
+            Err(Error::Length { what: What::Scratch, expected, .. }) if expected == s.scratch_len()
+        ));
+    }
 }
