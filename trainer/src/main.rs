@@ -206,6 +206,24 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Serve a head over openpi's websocket policy protocol (msgpack-numpy) until SIGINT/SIGTERM.
+    Serve {
+        head: PathBuf,
+        #[arg(long, default_value = "127.0.0.1")]
+        host: String,
+        /// Port (0 picks a free one; the `serving` line shows it).
+        #[arg(long, default_value_t = 8000)]
+        port: u16,
+        /// Observation key holding the features: [H] per observation, [T, H] per slot.
+        #[arg(long, default_value = "features")]
+        obs_key: String,
+        /// Decoder (default: the head's); an L1 head has none and ignores it.
+        #[arg(long)]
+        decoder: Option<Decoder>,
+        /// Largest observation message answered, in bytes.
+        #[arg(long, default_value_t = actionmap_server::server::DEFAULT_MAX_MESSAGE_BYTES)]
+        max_message_bytes: usize,
+    },
 }
 
 fn parse_grid(s: &str) -> Result<[usize; 3], String> {
@@ -504,6 +522,31 @@ fn run(cli: Cli) -> Result<(), TrainError> {
             .map_err(|e| TrainError::Config(e.to_string()))?;
             eprintln!("wrote {}", output.display());
             Ok(())
+        }
+        Cmd::Serve {
+            head,
+            host,
+            port,
+            obs_key,
+            decoder,
+            max_message_bytes,
+        } => {
+            let policy = actionmap_server::Policy::load(&head, decoder)
+                .map_err(|e| TrainError::Config(e.to_string()))?;
+            if decoder.is_some() && policy.decoder().is_none() {
+                eprintln!(
+                    "note: {} is an L1 head: --decoder is ignored",
+                    head.display()
+                );
+            }
+            let config = actionmap_server::Config {
+                obs_key,
+                max_message_bytes,
+            };
+            actionmap_server::serve(&host, port, policy, config, |addr| {
+                eprintln!("serving {} on ws://{addr}", head.display())
+            })
+            .map_err(|e| TrainError::Config(e.to_string()))
         }
         Cmd::Inspect { head, json } => {
             let model = read_weights(&head)?;

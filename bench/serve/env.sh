@@ -1,0 +1,78 @@
+# Shared by bench/serve/interop.sh and bench/serve/latency.sh (sourced, not run):
+#   serve_setup          builds the trainer (release) and the pinned venv target/serve-venv
+#   serve_head OUT ARGS  writes a features file and fits a head on it (ARGS go to `trainer fit`)
+#   serve_start HEAD ARGS  starts `trainer serve HEAD --port 0 ARGS` and waits for its
+#                        `serving ... on ws://HOST:PORT` line; sets SERVE_PID and SERVE_PORT
+#   serve_stop           SIGTERM to that server; fails unless it exits 0
+# Environment: PYTHON (interpreter for the venv, default python3.11), SERVE_VENV (default
+# target/serve-venv), CARGO_TARGET_DIR as usual.
+
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
+target="${CARGO_TARGET_DIR:-$root/target}"
+case "$target" in /*) ;; *) target="$root/$target" ;; esac
+work="$target/serve"
+venv="${SERVE_VENV:-$target/serve-venv}"
+trainer="$target/release/trainer"
+py="$venv/bin/python"
+SERVE_PID=""
+SERVE_PORT=""
+
+serve_setup() {
+    mkdir -p "$work"
+    echo "== building the trainer (release)" >&2
+    (cd "$root" && cargo build --release --quiet -p actionmap-trainer)
+    if [ ! -x "$py" ]; then
+        echo "== creating $venv" >&2
+        "${PYTHON:-python3.11}" -m venv "$venv"
+    fi
+    # A no-op (and offline) once the pins are installed.
+    "$py" -m pip install --quiet --disable-pip-version-check -r "$root/bench/serve/requirements.txt"
+}
+
+# serve_head OUT.amap [--per-slot] [trainer fit flags...]
+serve_head() {
+    local out="$1" shape=()
+    shift
+    if [ "${1:-}" = "--per-slot" ]; then
+        shape=(--per-slot)
+        shift
+    fi
+    local features="${out%.amap}.features.safetensors"
+    "$py" "$root/bench/serve/make_features.py" "$features" ${shape[@]+"${shape[@]}"}
+    "$trainer" fit "$features" -o "$out" --quiet --eval-every 0 --checkpoint-every 0 "$@" >/dev/null
+}
+
+serve_start() {
+    local head="$1" log
+    shift
+    log="$work/$(basename "$head" .amap).serve.log"
+    "$trainer" serve "$head" --port 0 "$@" 2>"$log" &
+    SERVE_PID=$!
+    for _ in $(seq 300); do
+        SERVE_PORT="$(sed -n 's/^serving .* on ws:\/\/.*:\([0-9][0-9]*\)$/\1/p' "$log")"
+        [ -n "$SERVE_PORT" ] && return 0
+        if ! kill -0 "$SERVE_PID" 2>/dev/null; then
+            echo "server for $head exited before listening:" >&2
+            cat "$log" >&2
+            return 1
+        fi
+        sleep 0.1
+    done
+    echo "server for $head did not report listening within 30 s" >&2
+    return 1
+}
+
+serve_stop() {
+    [ -n "$SERVE_PID" ] || return 0
+    local rc=0
+    kill -TERM "$SERVE_PID" 2>/dev/null || true
+    wait "$SERVE_PID" || rc=$?
+    SERVE_PID=""
+    if [ "$rc" -ne 0 ]; then
+        echo "server exited with status $rc after SIGTERM (expected 0)" >&2
+        return 1
+    fi
+}
+
+# Never leave a server behind, whatever fails.
+trap 'if [ -n "$SERVE_PID" ]; then kill -TERM "$SERVE_PID" 2>/dev/null || true; fi' EXIT

@@ -1,0 +1,201 @@
+//! The policy: a head and a decoder, from features to an action chunk in robot units.
+//!
+//! Every number comes from the core: [`Head::forward`] / [`Head::forward_regression`], then
+//! [`HeadSpec::decode_action`] / [`HeadSpec::decode_regression`] per slot and
+//! [`Decoder::confidence`] per heatmap. Nothing here re-implements the math.
+
+use std::fmt;
+use std::path::Path;
+
+use actionmap_core::spec::HeadKind;
+use actionmap_core::{Confidence, Decoder, Head, HeadSpec, InputMode, LogitsMut, TopK};
+
+use crate::error::ServeError;
+
+/// A head's parameters, owned, with the decoder that reads its heatmaps.
+#[derive(Clone)]
+pub struct Policy {
+    spec: HeadSpec,
+    params: Vec<f32>,
+    decoder: Decoder,
+}
+
+impl fmt::Debug for Policy {
+    // Millions of parameters say nothing in a log line: show their count.
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Policy")
+            .field("spec", &self.spec)
+            .field("params", &self.params.len())
+            .field("decoder", &self.decoder)
+            .finish()
+    }
+}
+
+/// Buffers one inference at a time needs; one per connection, reused across its requests.
+#[derive(Debug)]
+pub struct Scratch {
+    forward: Vec<f32>,
+    trans: Vec<f32>,
+    rot: Vec<f32>,
+    /// Gripper logits of a heatmap head, or the normalized output of a regression head.
+    out: Vec<f32>,
+    top: Box<TopK>,
+}
+
+/// One action chunk and how sure the head is of each slot.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Inference {
+    /// Actions `[T, D]`, row-major, robot units.
+    pub actions: Vec<f32>,
+    /// Per slot, the translation heatmap's confidence (empty for a regression head).
+    pub translation: Vec<Confidence>,
+    /// Per slot, the rotation heatmap's confidence (empty without rotation).
+    pub rotation: Vec<Confidence>,
+    /// Per slot, the probability that the gripper closes (empty without a gripper).
+    pub p_close: Vec<f32>,
+}
+
+impl Policy {
+    /// A policy over `spec` and `params`; `decoder` defaults to the head's own. Runs one
+    /// inference on zero features, so a decoder the head cannot use (a k above the top-k
+    /// capacity, say) fails here rather than on every request.
+    pub fn new(
+        spec: HeadSpec,
+        params: Vec<f32>,
+        decoder: Option<Decoder>,
+    ) -> actionmap_core::Result<Policy> {
+        Head::new(spec.clone(), &params)?;
+        let decoder = decoder.unwrap_or(spec.decoder);
+        decoder.validate()?;
+        let policy = Policy {
+            spec,
+            params,
+            decoder,
+        };
+        let zeros = vec![0.0; policy.spec.feature_len()];
+        policy.infer(&zeros, &mut policy.scratch())?;
+        Ok(policy)
+    }
+
+    /// Reads the weights file at `path` (see `actionmap_core::format`).
+    pub fn load(path: &Path, decoder: Option<Decoder>) -> Result<Policy, ServeError> {
+        let bytes = std::fs::read(path).map_err(|source| ServeError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        // The core borrows the payload as f32, so it needs 4-byte alignment: copy into words.
+        let mut words = vec![0u32; bytes.len().div_ceil(4)];
+        let aligned = bytemuck::cast_slice_mut::<u32, u8>(&mut words)
+            .get_mut(..bytes.len())
+            .unwrap_or(&mut []);
+        aligned.copy_from_slice(&bytes);
+        let head_err = |source| ServeError::Head {
+            path: path.to_path_buf(),
+            source,
+        };
+        let file = actionmap_core::format::parse(aligned).map_err(head_err)?;
+        Policy::new(file.spec, file.params.to_vec(), decoder).map_err(head_err)
+    }
+
+    /// The head's spec.
+    pub fn spec(&self) -> &HeadSpec {
+        &self.spec
+    }
+
+    /// The decoder of the heatmaps; `None` for a regression head, which has none.
+    pub fn decoder(&self) -> Option<Decoder> {
+        (self.spec.kind == HeadKind::Heatmap).then_some(self.decoder)
+    }
+
+    /// The features shape one observation must have: `[H]` per observation, `[T, H]` per slot.
+    pub fn feature_shape(&self) -> Vec<usize> {
+        let h = self.spec.in_dim as usize;
+        match self.spec.input {
+            InputMode::PerObservation => vec![h],
+            InputMode::PerSlot => vec![self.spec.chunk(), h],
+        }
+    }
+
+    /// Fresh buffers for [`Policy::infer`].
+    pub fn scratch(&self) -> Scratch {
+        let (s, t) = (&self.spec, self.spec.chunk());
+        let heatmap = s.kind == HeadKind::Heatmap;
+        let per_slot = |n: usize| if heatmap { t * n } else { 0 };
+        Scratch {
+            forward: vec![0.0; s.scratch_len()],
+            trans: vec![0.0; per_slot(s.trans_bins())],
+            rot: vec![0.0; per_slot(s.rot_bins())],
+            out: vec![
+                0.0;
+                if heatmap {
+                    t * s.grip_bins()
+                } else {
+                    t * s.layout.dim()
+                }
+            ],
+            top: Box::new(TopK::new()),
+        }
+    }
+
+    /// Runs the head on one observation's features (`feature_shape()`, row-major).
+    pub fn infer(
+        &self,
+        features: &[f32],
+        scratch: &mut Scratch,
+    ) -> actionmap_core::Result<Inference> {
+        // A Head borrows the parameters, so it is rebuilt per call: a spec check and a table of
+        // a few dozen tensor offsets, nothing next to the forward pass.
+        let head = Head::new(self.spec.clone(), &self.params)?;
+        let s = &self.spec;
+        let (t, dim) = (s.chunk(), s.layout.dim());
+        let mut inference = Inference {
+            actions: Vec::with_capacity(t * dim),
+            translation: Vec::new(),
+            rotation: Vec::new(),
+            p_close: Vec::new(),
+        };
+        let Scratch {
+            forward,
+            trans,
+            rot,
+            out,
+            top,
+        } = scratch;
+        match s.kind {
+            HeadKind::Heatmap => {
+                let logits = LogitsMut {
+                    trans: trans.as_mut_slice(),
+                    rot: rot.as_mut_slice(),
+                    grip: out.as_mut_slice(),
+                };
+                head.forward(features, forward, logits)?;
+                let (nt, nr, ng) = (s.trans_bins(), s.rot_bins(), s.grip_bins());
+                for k in 0..t {
+                    let lt = trans.get(k * nt..(k + 1) * nt).unwrap_or(&[]);
+                    let lr = rot.get(k * nr..(k + 1) * nr).unwrap_or(&[]);
+                    let lg = out.get(k * ng..(k + 1) * ng).unwrap_or(&[]);
+                    let action = s.decode_action(&self.decoder, lt, lr, lg, top)?;
+                    inference.actions.extend_from_slice(action.as_slice());
+                    inference
+                        .translation
+                        .push(self.decoder.confidence(&s.trans_grid, lt, top)?);
+                    if let Some(grid) = &s.rot_grid {
+                        inference
+                            .rotation
+                            .push(self.decoder.confidence(grid, lr, top)?);
+                    }
+                    inference.p_close.extend(action.gripper.map(|g| g.p_close));
+                }
+            }
+            HeadKind::Regression => {
+                head.forward_regression(features, forward, out)?;
+                for row in out.chunks_exact(dim) {
+                    let action = s.decode_regression(row)?;
+                    inference.actions.extend_from_slice(action.as_slice());
+                    inference.p_close.extend(action.gripper.map(|g| g.p_close));
+                }
+            }
+        }
+        Ok(inference)
+    }
+}

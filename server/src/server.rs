@@ -1,0 +1,329 @@
+//! Connections: HTTP/1.1 on one port, `/healthz` answered in plain HTTP, every other path
+//! upgraded to a websocket policy session.
+//!
+//! hyper parses the HTTP side, so a health probe needs no websocket headers (openpi answers
+//! `/healthz` the same way); hyper-tungstenite upgrades the rest to tokio-tungstenite streams.
+//! Each session answers its requests in order, and runs each request's decoding, inference and
+//! encoding on tokio's blocking pool with buffers it owns, so the reactor only moves bytes and
+//! clients progress in parallel.
+
+use std::convert::Infallible;
+use std::future::Future;
+use std::io;
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use futures_util::{SinkExt, StreamExt};
+use http_body_util::Full;
+use hyper::body::{Bytes, Incoming};
+use hyper::header::{HeaderValue, UPGRADE};
+use hyper::{Request, Response, StatusCode};
+use hyper_tungstenite::tungstenite::error::CapacityError;
+use hyper_tungstenite::tungstenite::protocol::frame::coding::CloseCode;
+use hyper_tungstenite::tungstenite::protocol::{CloseFrame, WebSocketConfig};
+use hyper_tungstenite::tungstenite::{Error as WsError, Message};
+use hyper_tungstenite::{HyperWebsocket, HyperWebsocketStream};
+use hyper_util::rt::TokioIo;
+use tokio::net::{TcpListener, TcpStream, ToSocketAddrs};
+
+use crate::error::{RequestError, ServeError};
+use crate::message::{self, Timing};
+use crate::policy::{Policy, Scratch};
+use crate::protocol;
+
+/// Default `--max-message-bytes`: 16 MiB.
+pub const DEFAULT_MAX_MESSAGE_BYTES: usize = 16 << 20;
+
+/// A message up to this many times the limit is read, refused and the connection kept; a
+/// longer one is refused from its frame header, and since its payload cannot be skipped
+/// without reading it, the connection is closed (1009) rather than buffer it.
+pub const HARD_LIMIT_FACTOR: usize = 4;
+
+/// How long the accept loop waits after a failed accept (say, out of file descriptors).
+const ACCEPT_BACKOFF: Duration = Duration::from_millis(100);
+
+/// What the server reads from each observation.
+#[derive(Debug, Clone)]
+pub struct Config {
+    /// Observation key holding the features.
+    pub obs_key: String,
+    /// Largest message answered with actions; larger ones get an error.
+    pub max_message_bytes: usize,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config {
+            obs_key: "features".to_owned(),
+            max_message_bytes: DEFAULT_MAX_MESSAGE_BYTES,
+        }
+    }
+}
+
+/// State every connection shares.
+#[derive(Debug)]
+struct Shared {
+    policy: Policy,
+    config: Config,
+    metadata: Bytes,
+}
+
+/// A bound policy server, not yet accepting.
+#[derive(Debug)]
+pub struct Server {
+    listener: TcpListener,
+    shared: Arc<Shared>,
+}
+
+impl Server {
+    /// Binds `addr` for `policy` (port 0 picks a free one).
+    pub async fn bind(
+        addr: impl ToSocketAddrs,
+        policy: Policy,
+        config: Config,
+    ) -> io::Result<Server> {
+        let listener = TcpListener::bind(addr).await?;
+        let metadata = Bytes::from(protocol::encode(&message::metadata(&policy, &config)));
+        let shared = Arc::new(Shared {
+            policy,
+            config,
+            metadata,
+        });
+        Ok(Server { listener, shared })
+    }
+
+    /// The address bound.
+    pub fn local_addr(&self) -> io::Result<SocketAddr> {
+        self.listener.local_addr()
+    }
+
+    /// Accepts connections until `shutdown` completes; sessions already open run on until
+    /// their client leaves or the runtime stops.
+    pub async fn run_until(self, shutdown: impl Future<Output = ()>) {
+        tokio::pin!(shutdown);
+        loop {
+            tokio::select! {
+                () = &mut shutdown => return,
+                accepted = self.listener.accept() => match accepted {
+                    Ok((stream, _)) => {
+                        tokio::spawn(connection(stream, Arc::clone(&self.shared)));
+                    }
+                    Err(e) => {
+                        eprintln!("actionmap-server: accept failed: {e}");
+                        tokio::time::sleep(ACCEPT_BACKOFF).await;
+                    }
+                },
+            }
+        }
+    }
+}
+
+/// Serves `policy` on `host:port` until SIGINT or SIGTERM, on a runtime of its own;
+/// `on_listening` receives the bound address (with the real port when `port` is 0).
+pub fn serve(
+    host: &str,
+    port: u16,
+    policy: Policy,
+    config: Config,
+    on_listening: impl FnOnce(SocketAddr),
+) -> Result<(), ServeError> {
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(ServeError::Runtime)?;
+    runtime.block_on(async {
+        // Installed before the server announces itself, so a signal sent right after the
+        // announcement never meets the default, fatal disposition.
+        let shutdown = shutdown_signal().map_err(ServeError::Runtime)?;
+        let server = Server::bind((host, port), policy, config)
+            .await
+            .map_err(|source| ServeError::Bind {
+                addr: format!("{host}:{port}"),
+                source,
+            })?;
+        on_listening(server.local_addr().map_err(ServeError::Runtime)?);
+        server.run_until(shutdown).await;
+        Ok::<(), ServeError>(())
+    })?;
+    // In-flight inferences get a moment to finish; idle sessions are dropped.
+    runtime.shutdown_timeout(Duration::from_secs(1));
+    Ok(())
+}
+
+/// Completes on SIGINT or SIGTERM; the handlers are registered when this returns.
+#[cfg(unix)]
+fn shutdown_signal() -> io::Result<impl Future<Output = ()>> {
+    use tokio::signal::unix::{signal, SignalKind};
+    let mut interrupt = signal(SignalKind::interrupt())?;
+    let mut terminate = signal(SignalKind::terminate())?;
+    Ok(async move {
+        tokio::select! {
+            _ = interrupt.recv() => {}
+            _ = terminate.recv() => {}
+        }
+    })
+}
+
+/// Completes on Ctrl-C.
+#[cfg(not(unix))]
+fn shutdown_signal() -> io::Result<impl Future<Output = ()>> {
+    Ok(async {
+        let _ = tokio::signal::ctrl_c().await;
+    })
+}
+
+/// One TCP connection: HTTP until it upgrades.
+async fn connection(stream: TcpStream, shared: Arc<Shared>) {
+    // Requests and replies are single small messages: send each at once instead of letting
+    // Nagle's algorithm hold it for the peer's delayed ACK.
+    let _ = stream.set_nodelay(true);
+    let service = hyper::service::service_fn(move |req| route(req, Arc::clone(&shared)));
+    // An error here is this peer's (a reset, a malformed request) and ends only its connection.
+    let _ = hyper::server::conn::http1::Builder::new()
+        .serve_connection(TokioIo::new(stream), service)
+        .with_upgrades()
+        .await;
+}
+
+/// A plain-text response.
+fn plain(status: StatusCode, body: String) -> Response<Full<Bytes>> {
+    let mut response = Response::new(Full::new(Bytes::from(body)));
+    *response.status_mut() = status;
+    response
+}
+
+async fn route(
+    mut request: Request<Incoming>,
+    shared: Arc<Shared>,
+) -> Result<Response<Full<Bytes>>, Infallible> {
+    if request.uri().path() == "/healthz" {
+        return Ok(plain(StatusCode::OK, "OK\n".to_owned()));
+    }
+    if !hyper_tungstenite::is_upgrade_request(&request) {
+        let mut response = plain(
+            StatusCode::UPGRADE_REQUIRED,
+            "a websocket policy server (openpi's protocol): connect with a websocket client such \
+             as openpi_client.WebsocketClientPolicy; GET /healthz is the health check\n"
+                .to_owned(),
+        );
+        response
+            .headers_mut()
+            .insert(UPGRADE, HeaderValue::from_static("websocket"));
+        return Ok(response);
+    }
+    let hard = shared
+        .config
+        .max_message_bytes
+        .saturating_mul(HARD_LIMIT_FACTOR);
+    let config = WebSocketConfig::default()
+        .max_message_size(Some(hard))
+        .max_frame_size(Some(hard));
+    match hyper_tungstenite::upgrade(&mut request, Some(config)) {
+        Ok((response, websocket)) => {
+            tokio::spawn(session(websocket, shared));
+            Ok(response)
+        }
+        Err(e) => Ok(plain(StatusCode::BAD_REQUEST, format!("{e}\n"))),
+    }
+}
+
+/// One websocket client: metadata, then one reply per observation until it leaves.
+async fn session(websocket: HyperWebsocket, shared: Arc<Shared>) {
+    let Ok(mut ws) = websocket.await else {
+        return;
+    };
+    if ws
+        .send(Message::binary(shared.metadata.clone()))
+        .await
+        .is_err()
+    {
+        return;
+    }
+    let mut scratch = shared.policy.scratch();
+    let mut prev_total_ms = None;
+    while let Some(received) = ws.next().await {
+        let arrived = Instant::now();
+        let bytes = match received {
+            Ok(Message::Binary(bytes)) => bytes,
+            Ok(Message::Text(_)) | Err(WsError::Utf8(_)) => {
+                if send_error(&mut ws, &RequestError::TextFrame).await.is_err() {
+                    return;
+                }
+                continue;
+            }
+            // Pings are answered and a close is acknowledged by tungstenite itself; after a
+            // close the stream ends.
+            Ok(_) => continue,
+            Err(WsError::Capacity(CapacityError::MessageTooLong { size, max_size })) => {
+                let e = RequestError::Oversized {
+                    size,
+                    limit: max_size,
+                };
+                let _ = send_error(&mut ws, &e).await;
+                let frame = CloseFrame {
+                    code: CloseCode::Size,
+                    reason: "message too big".into(),
+                };
+                let _ = ws.close(Some(frame)).await;
+                return;
+            }
+            Err(_) => return,
+        };
+        let limit = shared.config.max_message_bytes;
+        let reply = if bytes.len() > limit {
+            Err(RequestError::TooLarge {
+                size: bytes.len(),
+                limit,
+            })
+        } else {
+            let job = Arc::clone(&shared);
+            let work = tokio::task::spawn_blocking(move || {
+                let reply = respond(&job, &bytes, &mut scratch, prev_total_ms);
+                (scratch, reply)
+            });
+            // A panic in inference ends this session only.
+            let Ok((back, reply)) = work.await else {
+                return;
+            };
+            scratch = back;
+            reply
+        };
+        let answered = match reply {
+            Ok(bytes) => ws.send(Message::binary(bytes)).await.map(|()| true),
+            Err(e) => send_error(&mut ws, &e).await.map(|()| false),
+        };
+        match answered {
+            Ok(true) => prev_total_ms = Some(millis(arrived.elapsed())),
+            Ok(false) => {}
+            Err(_) => return,
+        }
+    }
+}
+
+/// Decodes one observation, runs the policy and encodes the reply.
+fn respond(
+    shared: &Shared,
+    bytes: &[u8],
+    scratch: &mut Scratch,
+    prev_total_ms: Option<f64>,
+) -> Result<Bytes, RequestError> {
+    let features = message::features(bytes, &shared.config.obs_key, &shared.policy)?;
+    let start = Instant::now();
+    let inference = shared.policy.infer(&features, scratch)?;
+    let timing = Timing {
+        infer_ms: millis(start.elapsed()),
+        prev_total_ms,
+    };
+    let reply = message::reply(&inference, &shared.policy, &timing);
+    Ok(Bytes::from(protocol::encode(&reply)))
+}
+
+/// Sends `error` as a text frame, which openpi's client raises as an exception.
+async fn send_error(ws: &mut HyperWebsocketStream, error: &RequestError) -> Result<(), WsError> {
+    ws.send(Message::text(error.to_string())).await
+}
+
+fn millis(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e3
+}
