@@ -9,7 +9,6 @@ use actionmap_core::{ActionLayout, Decoder, GripperMap};
 use actionmap_trainer::data::Dataset;
 use actionmap_trainer::eval::{evaluate, predict};
 use actionmap_trainer::optim::Schedule;
-use actionmap_trainer::synthetic::Synthetic;
 use actionmap_trainer::train::{fit, read_weights, write_weights, FitConfig, TrainError};
 use clap::{Parser, Subcommand, ValueEnum};
 use safetensors::tensor::{Dtype, TensorView};
@@ -51,7 +50,7 @@ enum Preset {
 
 #[derive(clap::Args)]
 struct FitArgs {
-    /// Features file (safetensors); without it, a generated reaching set stands in.
+    /// Features file (safetensors); without it, the bundled MetaWorld MT10 demonstrations.
     features: Option<PathBuf>,
     /// Output weights file.
     #[arg(short, long, default_value = "actionmap-head.amap")]
@@ -303,18 +302,24 @@ fn config(a: &FitArgs) -> FitConfig {
     c
 }
 
+/// The bundled demonstrations `trainer fit` trains on without FEATURES: MetaWorld MT10 expert
+/// demonstrations written by `bench/metaworld/collect.py` (see `bench/metaworld/README.md`).
+const BUNDLED: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../data/metaworld-mt10.safetensors"
+);
+
 fn default_features() -> Result<PathBuf, TrainError> {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../target/data/synthetic-reach.safetensors");
-    if !path.exists() {
-        Synthetic::default()
-            .write(&path)
-            .map_err(|source| TrainError::Io {
-                path: path.clone(),
-                source,
-            })?;
+    let path = PathBuf::from(BUNDLED);
+    if path.exists() {
+        Ok(path)
+    } else {
+        Err(TrainError::Config(format!(
+            "no FEATURES given and the bundled demonstrations {} are missing (a checkout \
+             without data/?): pass a features file",
+            path.display()
+        )))
     }
-    Ok(path)
 }
 
 fn run(cli: Cli) -> Result<(), TrainError> {
@@ -331,7 +336,7 @@ fn run(cli: Cli) -> Result<(), TrainError> {
                 None => {
                     let p = default_features()?;
                     eprintln!(
-                        "no FEATURES given: training on the generated reaching set {}",
+                        "no FEATURES given: training on the bundled MetaWorld MT10 demonstrations {}",
                         p.display()
                     );
                     p

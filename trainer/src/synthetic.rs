@@ -1,6 +1,6 @@
-//! A generated stand-in dataset: a reaching task whose actions are a learnable function of the
-//! features, written in the features schema. It stands in for real demonstrations until they are
-//! bundled; every value is a deterministic function of the seed.
+//! A generated dataset: a reaching task whose actions are a known, learnable function of the
+//! features, written in the features schema, for tests that need a task with a right answer;
+//! every value is a deterministic function of the seed.
 //!
 //! Each episode draws a goal `g` in a box and a start `p`; each step's observation feature is a
 //! fixed random projection of `(p, g, g - p)` plus noise, and the action chunk holds the next

@@ -344,3 +344,22 @@ fn errors_are_messages_not_panics() {
     assert!(!Path::new(&out).exists());
     assert!(!Path::new(&pred).exists());
 }
+
+#[test]
+fn fit_without_features_trains_on_the_bundled_metaworld_demonstrations() {
+    let dir = TempDir::new("cli-bundled");
+    let head = s(&dir.path("bundled.amap"));
+    let mut args = vec!["fit", "-o", &head, "--trans-grid", "8x8x4", "--steps", "2"];
+    args.extend(TINY.iter().skip(4));
+    let out = ok(&args);
+    let err = text(&out.stderr);
+    assert!(err.contains("bundled MetaWorld MT10"), "{err}");
+    assert!(err.contains("metaworld-mt10.safetensors"), "{err}");
+    assert!(text(&out.stdout).contains("| decoder |"));
+    let out = ok(&["inspect", &head, "--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    // MetaWorld: 39-D observation + 10-D task one-hot, xyz deltas and the gripper, T = 8.
+    assert_eq!(v["layout"], "xyz g");
+    assert_eq!(v["in_dim"], 49);
+    assert_eq!(v["chunk"], 8);
+}
