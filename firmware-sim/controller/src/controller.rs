@@ -1,0 +1,520 @@
+//! The controller: one call per control tick, constant work plus a fixed decode budget.
+//!
+//! See the crate documentation for the order of a tick. What the controller guarantees, for
+//! any sequence of messages (NaN, huge, stale, out of order, missing, malformed):
+//!
+//! - the setpoint stays inside the workspace box, its velocity within `max_vel` and its change
+//!   of velocity within `max_acc` per tick, on every axis ([`crate::limits`]);
+//! - a refused input never disturbs the plan in force; it is reported as an [`Event`];
+//! - no allocation, no panic, at most [`MAX_RECV`] messages and
+//!   [`Config::units_per_tick`] decode units per tick.
+
+use actionmap_core::spec::HeadKind;
+use actionmap_core::{Decoder, Head, HeadSpec, TopK};
+
+use crate::chunk::{Chunk, AXES, MAX_STEPS};
+use crate::config::Config;
+use crate::error::Error;
+use crate::event::{Event, HoldReason, Reject};
+use crate::gate::Verdict;
+use crate::gripper::Debounce;
+use crate::interp::Plan;
+use crate::job::{confidence_decoder, Ctx, Job, Progress};
+use crate::limits::{Clip, Limiter};
+use crate::queue::{Link, Msg};
+use crate::watchdog::Watchdog;
+
+/// Most messages taken from the link per tick (the rest wait for the next tick).
+pub const MAX_RECV: usize = 4;
+/// Most events reported per tick (more are counted in [`Stats::dropped_events`]).
+pub const MAX_EVENTS: usize = 8;
+
+/// What the controller is doing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// Following a plan.
+    Tracking,
+    /// Braking to (or resting at) a stop.
+    Holding(HoldReason),
+}
+
+/// The result of one tick.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Output {
+    /// The tick.
+    pub tick: u64,
+    /// The end-effector setpoint, `x y z roll pitch yaw`.
+    pub setpoint: [f32; AXES],
+    /// Its velocity (units/s).
+    pub velocity: [f32; AXES],
+    /// The plan's reference, when tracking.
+    pub reference: Option<[f32; AXES]>,
+    /// The commanded gripper state.
+    pub gripper_closed: bool,
+    /// The commanded gripper value (the head's open / close value).
+    pub gripper: f32,
+    /// The mode after this tick.
+    pub mode: Mode,
+    /// Which limits were active.
+    pub clip: Clip,
+    /// The sequence number of a chunk accepted in this tick.
+    pub accepted: Option<u32>,
+    /// This tick's safety events.
+    pub events: heapless::Vec<Event, MAX_EVENTS>,
+}
+
+/// Counters since start-up.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Stats {
+    /// Ticks run.
+    pub ticks: u64,
+    /// Chunks accepted.
+    pub accepted: u64,
+    /// Chunks and frames refused.
+    pub rejected: u64,
+    /// Frames superseded before decoding finished.
+    pub superseded: u64,
+    /// Decode units run.
+    pub decode_units: u64,
+    /// Holds entered.
+    pub holds: u64,
+    /// Steps run slower for low confidence.
+    pub slowed_steps: u64,
+    /// Ticks in which the velocity limit was active.
+    pub velocity_clips: u64,
+    /// Ticks in which the acceleration limit was active.
+    pub acceleration_clips: u64,
+    /// Ticks in which the box was active.
+    pub bounds_clips: u64,
+    /// Gripper state changes commanded.
+    pub gripper_toggles: u64,
+    /// Gripper requests filtered as bounces.
+    pub gripper_bounces: u64,
+    /// Events beyond [`MAX_EVENTS`] in a tick.
+    pub dropped_events: u64,
+}
+
+/// The 1 kHz controller. `'a` borrows the head's weights and the work buffer, `'f` the policy
+/// side's frame buffers; `K` and `M` size the top-k scratch ([`TopK`]).
+#[derive(Debug)]
+pub struct Controller<'a, 'f, const K: usize = 16, const M: usize = 256> {
+    cfg: Config,
+    spec: HeadSpec,
+    head: Option<Head<'a>>,
+    decoder: Decoder,
+    confidence: Decoder,
+    topk: TopK<K, M>,
+    work: &'a mut [f32],
+    limiter: Limiter,
+    plan: Option<Plan>,
+    job: Option<Job<'f>>,
+    watchdog: Watchdog,
+    gripper: Debounce,
+    mode: Mode,
+    last_seq: Option<u32>,
+    scale: f32,
+    slowed: bool,
+    clamp_reported: bool,
+    stats: Stats,
+}
+
+/// Pushes `e`, counting it as dropped when the tick's list is full.
+fn report(events: &mut heapless::Vec<Event, MAX_EVENTS>, stats: &mut Stats, e: Event) {
+    if events.push(e).is_err() {
+        stats.dropped_events += 1;
+    }
+}
+
+/// Elements of the work buffer for `spec`: one slot's logits plus the forward pass's scratch
+/// with a head, nothing without.
+pub fn work_len(spec: &HeadSpec, with_head: bool) -> usize {
+    if with_head {
+        spec.trans_bins() + spec.rot_bins() + spec.grip_bins() + spec.scratch_len()
+    } else {
+        0
+    }
+}
+
+impl<'a, 'f, const K: usize, const M: usize> Controller<'a, 'f, K, M> {
+    /// A controller for decoded chunks and logits of `spec`, at rest at `start`; `work` must
+    /// be empty ([`work_len`]).
+    pub fn new(
+        cfg: Config,
+        spec: HeadSpec,
+        head: Option<Head<'a>>,
+        work: &'a mut [f32],
+        start: [f32; AXES],
+    ) -> Result<Self, Error> {
+        cfg.validate()?;
+        spec.validate()?;
+        if spec.kind != HeadKind::Heatmap {
+            return Err(Error::RegressionHead);
+        }
+        if let Some(h) = &head {
+            if h.spec() != &spec {
+                return Err(Error::Config {
+                    field: "head spec (differs from the spec given)",
+                    value: 0.0,
+                });
+            }
+        }
+        if spec.chunk() > MAX_STEPS {
+            return Err(Error::ChunkTooLong {
+                chunk: spec.chunk(),
+                max: MAX_STEPS,
+            });
+        }
+        let decoder = cfg.decoder.unwrap_or(spec.decoder);
+        decoder.validate()?;
+        let k = match decoder {
+            Decoder::TopK { k, .. } | Decoder::Mean { k } => usize::from(k),
+            _ => 1,
+        };
+        if k > K {
+            return Err(Error::TopK { k, max: K });
+        }
+        let expected = work_len(&spec, head.is_some());
+        if work.len() != expected {
+            return Err(Error::WorkLength {
+                expected,
+                actual: work.len(),
+            });
+        }
+        let limiter = Limiter::new(&cfg.limits, cfg.tick_hz, start)?;
+        Ok(Controller {
+            cfg,
+            confidence: confidence_decoder(&decoder),
+            decoder,
+            spec,
+            head,
+            topk: TopK::new(),
+            work,
+            limiter,
+            plan: None,
+            job: None,
+            watchdog: Watchdog::new(cfg.watchdog_ticks),
+            gripper: Debounce::new(cfg.debounce_ticks, false),
+            mode: Mode::Holding(HoldReason::Startup),
+            last_seq: None,
+            scale: 1.0,
+            slowed: false,
+            clamp_reported: false,
+            stats: Stats::default(),
+        })
+    }
+
+    /// A controller that also runs `head`'s forward pass on features frames; `work` must hold
+    /// [`work_len`]`(head.spec(), true)` elements.
+    pub fn with_head(
+        cfg: Config,
+        head: Head<'a>,
+        work: &'a mut [f32],
+        start: [f32; AXES],
+    ) -> Result<Self, Error> {
+        let spec = head.spec().clone();
+        Self::new(cfg, spec, Some(head), work, start)
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &Config {
+        &self.cfg
+    }
+
+    /// The head's spec.
+    pub fn spec(&self) -> &HeadSpec {
+        &self.spec
+    }
+
+    /// The counters.
+    pub fn stats(&self) -> &Stats {
+        &self.stats
+    }
+
+    /// The mode.
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    /// The chunk being executed, if any.
+    pub fn plan_chunk(&self) -> Option<&Chunk> {
+        self.plan.as_ref().map(Plan::chunk)
+    }
+
+    /// The setpoint.
+    pub fn setpoint(&self) -> [f32; AXES] {
+        self.limiter.position()
+    }
+
+    /// Runs the tick `now` (ticks must increase by one per call for the rate limits to hold in
+    /// real time; the controller itself only compares them).
+    pub fn tick<L: Link<'f>>(&mut self, now: u64, link: &mut L) -> Output {
+        let mut events = heapless::Vec::new();
+        let mut accepted = None;
+        self.stats.ticks += 1;
+        self.receive(now, link, &mut events, &mut accepted);
+        self.work_units(now, link, &mut events, &mut accepted);
+        if self.mode == Mode::Tracking && self.watchdog.expired(now) {
+            self.hold(HoldReason::Watchdog, &mut events);
+        }
+        self.follow_plan(now, &mut events);
+        let target = match (self.mode, &self.plan) {
+            (Mode::Tracking, Some(p)) => Some(p.reference()),
+            _ => None,
+        };
+        let clip = self.limiter.step(target.as_ref());
+        self.stats.velocity_clips += u64::from(clip.velocity);
+        self.stats.acceleration_clips += u64::from(clip.acceleration);
+        self.stats.bounds_clips += u64::from(clip.bounds);
+        if let Some(axis) = clip.conflict {
+            report(&mut events, &mut self.stats, Event::LimitConflict { axis });
+        }
+        let request = match (self.mode, &self.plan) {
+            (Mode::Tracking, Some(p)) => p.current(now).and_then(|(_, s, _)| s.gripper),
+            _ => None,
+        };
+        let before = self.gripper.state();
+        let (closed, bounce) = self.gripper.update(request);
+        if closed != before {
+            self.stats.gripper_toggles += 1;
+        }
+        if let Some(ticks) = bounce {
+            self.stats.gripper_bounces += 1;
+            let e = Event::GripperBounce {
+                requested_closed: !closed,
+                ticks,
+            };
+            report(&mut events, &mut self.stats, e);
+        }
+        let map = self.spec.gripper;
+        Output {
+            tick: now,
+            setpoint: self.limiter.position(),
+            velocity: self.limiter.velocity(),
+            reference: target,
+            gripper_closed: closed,
+            gripper: if closed { map.close } else { map.open },
+            mode: self.mode,
+            clip,
+            accepted,
+            events,
+        }
+    }
+
+    /// Takes at most [`MAX_RECV`] messages: chunks are checked at once, frames start a job.
+    fn receive<L: Link<'f>>(
+        &mut self,
+        now: u64,
+        link: &mut L,
+        events: &mut heapless::Vec<Event, MAX_EVENTS>,
+        accepted: &mut Option<u32>,
+    ) {
+        for _ in 0..MAX_RECV {
+            let Some(msg) = link.recv() else { break };
+            match msg {
+                Msg::Chunk(chunk) => {
+                    if let Some(job) = self.job.take_if(|j| j.seq() <= chunk.seq) {
+                        self.supersede(job, link, events);
+                    }
+                    self.offer(now, chunk, events, accepted);
+                }
+                Msg::Frame(frame) => {
+                    if let Some(job) = self.job.take() {
+                        self.supersede(job, link, events);
+                    }
+                    match Job::new(frame, &self.spec, self.head.is_some()) {
+                        Ok(job) => self.job = Some(job),
+                        Err((reason, frame)) => {
+                            self.stats.rejected += 1;
+                            let e = Event::Rejected {
+                                seq: frame.seq,
+                                reason,
+                            };
+                            report(events, &mut self.stats, e);
+                            link.release(frame.data);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    fn supersede<L: Link<'f>>(
+        &mut self,
+        job: Job<'f>,
+        link: &mut L,
+        events: &mut heapless::Vec<Event, MAX_EVENTS>,
+    ) {
+        self.stats.superseded += 1;
+        report(
+            events,
+            &mut self.stats,
+            Event::Superseded { seq: job.seq() },
+        );
+        link.release(job.into_buffer());
+    }
+
+    /// Spends the tick's decode budget on the pending job.
+    fn work_units<L: Link<'f>>(
+        &mut self,
+        now: u64,
+        link: &mut L,
+        events: &mut heapless::Vec<Event, MAX_EVENTS>,
+        accepted: &mut Option<u32>,
+    ) {
+        for _ in 0..self.cfg.units_per_tick {
+            let Some(job) = self.job.as_mut() else { break };
+            let mut ctx = Ctx {
+                spec: &self.spec,
+                head: self.head.as_ref(),
+                decoder: &self.decoder,
+                confidence: &self.confidence,
+                topk: &mut self.topk,
+                work: self.work,
+            };
+            self.stats.decode_units += 1;
+            let progress = job.unit(&mut ctx);
+            let seq = job.seq();
+            if progress == Progress::Pending {
+                continue;
+            }
+            if let Some(job) = self.job.take() {
+                link.release(job.into_buffer());
+            }
+            match progress {
+                Progress::Done(chunk) => self.offer(now, chunk, events, accepted),
+                Progress::Failed(reason) => {
+                    self.stats.rejected += 1;
+                    report(events, &mut self.stats, Event::Rejected { seq, reason });
+                }
+                Progress::Pending => {}
+            }
+            break;
+        }
+    }
+
+    /// Checks a decoded chunk and makes it the plan.
+    fn offer(
+        &mut self,
+        now: u64,
+        chunk: Chunk,
+        events: &mut heapless::Vec<Event, MAX_EVENTS>,
+        accepted: &mut Option<u32>,
+    ) {
+        if let Err(reason) = self.admissible(now, &chunk) {
+            self.stats.rejected += 1;
+            let e = Event::Rejected {
+                seq: chunk.seq,
+                reason,
+            };
+            report(events, &mut self.stats, e);
+            return;
+        }
+        let anchor = match (self.mode, &self.plan) {
+            (Mode::Tracking, Some(p)) => p.reference(),
+            _ => self.limiter.position(),
+        };
+        *accepted = Some(chunk.seq);
+        self.last_seq = Some(chunk.seq);
+        self.plan = Some(Plan::new(chunk, anchor, self.cfg.step_ticks));
+        self.watchdog.feed(now);
+        self.mode = Mode::Tracking;
+        self.scale = 1.0;
+        self.slowed = false;
+        self.clamp_reported = false;
+        self.stats.accepted += 1;
+    }
+
+    fn admissible(&self, now: u64, chunk: &Chunk) -> Result<(), Reject> {
+        if let Some(last) = self.last_seq {
+            if chunk.seq <= last {
+                return Err(Reject::OutOfOrder {
+                    seq: chunk.seq,
+                    last,
+                });
+            }
+        }
+        let Some(age) = now.checked_sub(chunk.obs_tick) else {
+            return Err(Reject::FromFuture {
+                obs_tick: chunk.obs_tick,
+                now,
+            });
+        };
+        let horizon = chunk.steps.len() as u64 * u64::from(self.cfg.step_ticks);
+        if age >= horizon && !chunk.steps.is_empty() {
+            return Err(Reject::Stale { age, horizon });
+        }
+        chunk.check(&self.cfg.max_step)
+    }
+
+    fn hold(&mut self, reason: HoldReason, events: &mut heapless::Vec<Event, MAX_EVENTS>) {
+        let seq = self.plan.as_ref().map_or(0, |p| p.chunk().seq);
+        self.mode = Mode::Holding(reason);
+        self.plan = None;
+        self.stats.holds += 1;
+        if reason != HoldReason::LowConfidence {
+            report(events, &mut self.stats, Event::Hold { reason, seq });
+        }
+    }
+
+    /// Gates the running step, advances the reference and keeps it in the box.
+    fn follow_plan(&mut self, now: u64, events: &mut heapless::Vec<Event, MAX_EVENTS>) {
+        if self.mode != Mode::Tracking {
+            return;
+        }
+        let Some(plan) = self.plan.as_ref() else {
+            return;
+        };
+        let seq = plan.chunk().seq;
+        let Some((k, step, started)) = plan.current(now) else {
+            self.hold(HoldReason::Exhausted, events);
+            return;
+        };
+        if started {
+            let gate = self.cfg.gate;
+            match gate.assess(step.confidence) {
+                Verdict::Go => {
+                    self.scale = 1.0;
+                    self.slowed = false;
+                }
+                Verdict::Slow(scale) => {
+                    self.scale = scale;
+                    self.stats.slowed_steps += 1;
+                    if !self.slowed {
+                        let e = Event::SlowDown {
+                            seq,
+                            step: k,
+                            peak_mass: step.confidence,
+                            threshold: gate.slow_below,
+                        };
+                        report(events, &mut self.stats, e);
+                    }
+                    self.slowed = true;
+                }
+                Verdict::Hold => {
+                    let e = Event::LowConfidence {
+                        seq,
+                        step: k,
+                        peak_mass: step.confidence,
+                        threshold: gate.hold_below,
+                    };
+                    report(events, &mut self.stats, e);
+                    self.hold(HoldReason::LowConfidence, events);
+                    return;
+                }
+            }
+        }
+        let scale = self.scale;
+        let Some(plan) = self.plan.as_mut() else {
+            return;
+        };
+        plan.advance(now, scale);
+        let (r, clamped) = self.limiter.clamp(&plan.reference());
+        plan.set_reference(r);
+        if let Some(axis) = clamped {
+            if !self.clamp_reported {
+                self.clamp_reported = true;
+                report(events, &mut self.stats, Event::WorkspaceClamp { seq, axis });
+            }
+        }
+    }
+}

@@ -1,0 +1,245 @@
+//! Decoding a frame over several ticks, one bounded unit at a time.
+//!
+//! A unit is a single call into the core: one slot's forward pass ([`Head::forward_slot`]), one
+//! slot's decode ([`HeadSpec::decode_action`]: translation, rotation, gripper), or one
+//! branch's [`Decoder::confidence`]. A slot of logits costs two units (three with rotation), a
+//! slot of features one more; the controller spends [`crate::Config::units_per_tick`] units per
+//! tick, so the tick's worst case is its own constant work plus that many of the costliest unit.
+//!
+//! The confidence uses the decoder's exponential switched to the core's branch-free
+//! [`actionmap_core::math::exp_fast`] (within an ulp of the exact one; the gate compares it to
+//! a threshold), which makes the full-grid pass behind it about 3x cheaper.
+
+use actionmap_core::math::Exp;
+use actionmap_core::{Action, Decoder, Head, HeadSpec, LogitsMut, TopK};
+
+use crate::chunk::{Chunk, Step};
+use crate::event::Reject;
+use crate::queue::{Frame, Payload};
+
+/// What a unit of work left.
+// No allocator to box the chunk into; it moves by value once per decoded frame.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone, PartialEq)]
+pub enum Progress {
+    /// More units to go.
+    Pending,
+    /// The frame is decoded.
+    Done(Chunk),
+    /// The core refused the frame.
+    Failed(Reject),
+}
+
+/// The part of a slot being worked on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Stage {
+    Forward,
+    Decode,
+    ConfTrans,
+    ConfRot,
+}
+
+/// Borrowed state a unit needs.
+#[derive(Debug)]
+pub struct Ctx<'c, 'a, const K: usize, const M: usize> {
+    /// The head's spec.
+    pub spec: &'c HeadSpec,
+    /// The head, for features.
+    pub head: Option<&'c Head<'a>>,
+    /// Decoder of the actions.
+    pub decoder: &'c Decoder,
+    /// Decoder of the confidence (the same, with the fast exponential).
+    pub confidence: &'c Decoder,
+    /// Top-k scratch.
+    pub topk: &'c mut TopK<K, M>,
+    /// One slot's logits followed by the forward pass's scratch (features only).
+    pub work: &'c mut [f32],
+}
+
+/// `decoder` with the fast exponential, for the confidence pass.
+pub fn confidence_decoder(decoder: &Decoder) -> Decoder {
+    match *decoder {
+        Decoder::TopK { k, temperature, .. } => Decoder::TopK {
+            k,
+            temperature,
+            exp: Exp::Fast,
+        },
+        Decoder::SoftArgmax { temperature, .. } => Decoder::SoftArgmax {
+            temperature,
+            exp: Exp::Fast,
+        },
+        other => other,
+    }
+}
+
+/// Elements of a frame's data for `payload`, or `None` for features without a head.
+pub fn frame_len(spec: &HeadSpec, payload: Payload, with_head: bool) -> Option<usize> {
+    match payload {
+        Payload::Logits => {
+            Some(spec.chunk() * (spec.trans_bins() + spec.rot_bins() + spec.grip_bins()))
+        }
+        Payload::Features => with_head.then(|| spec.feature_len()),
+    }
+}
+
+/// `v` split at `mid`, or at its end when shorter (lengths are checked when a job starts; a
+/// short slice then makes the core report the length).
+fn split(v: &mut [f32], mid: usize) -> (&mut [f32], &mut [f32]) {
+    let mid = mid.min(v.len());
+    v.split_at_mut(mid)
+}
+
+/// A frame being decoded into a chunk.
+#[derive(Debug)]
+pub struct Job<'f> {
+    frame: Frame<'f>,
+    chunk: Chunk,
+    slot: u16,
+    stage: Stage,
+    action: Option<Action>,
+    peak: f32,
+}
+
+impl<'f> Job<'f> {
+    /// Starts decoding `frame`; a frame of the wrong length (or features without a head) is
+    /// refused and handed back.
+    pub fn new(
+        frame: Frame<'f>,
+        spec: &HeadSpec,
+        with_head: bool,
+    ) -> Result<Job<'f>, (Reject, Frame<'f>)> {
+        let Some(expected) = frame_len(spec, frame.payload, with_head) else {
+            return Err((Reject::NoHead, frame));
+        };
+        if frame.data.len() != expected {
+            let actual = frame.data.len();
+            return Err((Reject::FrameLength { expected, actual }, frame));
+        }
+        let stage = match frame.payload {
+            Payload::Logits => Stage::Decode,
+            Payload::Features => Stage::Forward,
+        };
+        let chunk = Chunk::new(frame.seq, frame.obs_tick);
+        Ok(Job {
+            frame,
+            chunk,
+            slot: 0,
+            stage,
+            action: None,
+            peak: 1.0,
+        })
+    }
+
+    /// The frame's sequence number.
+    pub fn seq(&self) -> u32 {
+        self.frame.seq
+    }
+
+    /// Ends the job, giving back the frame's buffer.
+    pub fn into_buffer(self) -> &'f mut [f32] {
+        self.frame.data
+    }
+
+    /// Does one unit of work.
+    pub fn unit<const K: usize, const M: usize>(
+        &mut self,
+        ctx: &mut Ctx<'_, '_, K, M>,
+    ) -> Progress {
+        match self.try_unit(ctx) {
+            Ok(Some(chunk)) => Progress::Done(chunk),
+            Ok(None) => Progress::Pending,
+            Err(r) => Progress::Failed(r),
+        }
+    }
+
+    fn try_unit<const K: usize, const M: usize>(
+        &mut self,
+        ctx: &mut Ctx<'_, '_, K, M>,
+    ) -> Result<Option<Chunk>, Reject> {
+        let s = ctx.spec;
+        let t = usize::from(self.slot);
+        let (nt, nr, ng, n) = (s.trans_bins(), s.rot_bins(), s.grip_bins(), s.chunk());
+        let (slot_logits, scratch) = split(ctx.work, nt + nr + ng);
+        if self.stage == Stage::Forward {
+            let head = ctx.head.ok_or(Reject::NoHead)?;
+            let (trans, rest) = split(slot_logits, nt);
+            let (rot, grip) = split(rest, nr);
+            let out = LogitsMut { trans, rot, grip };
+            head.forward_slot(t, self.frame.data, scratch, out)
+                .map_err(Reject::Decode)?;
+            self.stage = Stage::Decode;
+            return Ok(None);
+        }
+        // This slot's logits: in the frame, or in the work buffer after the forward pass.
+        let (trans, rot, grip): (&[f32], &[f32], &[f32]) = match self.frame.payload {
+            Payload::Logits => {
+                let at = |base: usize, bins: usize| base + t * bins..base + (t + 1) * bins;
+                let d = &*self.frame.data;
+                let empty: &[f32] = &[];
+                (
+                    d.get(at(0, nt)).unwrap_or(empty),
+                    d.get(at(n * nt, nr)).unwrap_or(empty),
+                    d.get(at(n * (nt + nr), ng)).unwrap_or(empty),
+                )
+            }
+            Payload::Features => {
+                let (a, rest) = slot_logits.split_at(nt.min(slot_logits.len()));
+                let (b, c) = rest.split_at(nr.min(rest.len()));
+                (a, b, c)
+            }
+        };
+        match self.stage {
+            Stage::Forward => {}
+            Stage::Decode => {
+                let a = s
+                    .decode_action(ctx.decoder, trans, rot, grip, ctx.topk)
+                    .map_err(Reject::Decode)?;
+                self.action = Some(a);
+                self.stage = Stage::ConfTrans;
+            }
+            Stage::ConfTrans => {
+                let c = ctx
+                    .confidence
+                    .confidence(&s.trans_grid, trans, ctx.topk)
+                    .map_err(Reject::Decode)?;
+                self.peak = c.peak_mass;
+                if s.rot_grid.is_none() {
+                    return self.finish_slot(s);
+                }
+                self.stage = Stage::ConfRot;
+            }
+            Stage::ConfRot => {
+                if let Some(g) = &s.rot_grid {
+                    let c = ctx
+                        .confidence
+                        .confidence(g, rot, ctx.topk)
+                        .map_err(Reject::Decode)?;
+                    self.peak = self.peak.min(c.peak_mass);
+                }
+                return self.finish_slot(s);
+            }
+        }
+        Ok(None)
+    }
+
+    fn finish_slot(&mut self, s: &HeadSpec) -> Result<Option<Chunk>, Reject> {
+        if let Some(a) = self.action.take() {
+            self.chunk
+                .push(Step::from_action(&s.layout, &a, self.peak))?;
+        }
+        self.slot += 1;
+        self.peak = 1.0;
+        self.stage = match self.frame.payload {
+            Payload::Logits => Stage::Decode,
+            Payload::Features => Stage::Forward,
+        };
+        if usize::from(self.slot) >= s.chunk() {
+            Ok(Some(core::mem::replace(
+                &mut self.chunk,
+                Chunk::new(self.frame.seq, self.frame.obs_tick),
+            )))
+        } else {
+            Ok(None)
+        }
+    }
+}

@@ -1,0 +1,12 @@
+//! Puts memory.x where the linker finds it and relinks when it changes.
+
+use std::path::PathBuf;
+
+fn main() {
+    let out = PathBuf::from(std::env::var_os("OUT_DIR").unwrap_or_default());
+    if let Err(e) = std::fs::copy("memory.x", out.join("memory.x")) {
+        println!("cargo::error=copying memory.x into {}: {e}", out.display());
+    }
+    println!("cargo::rustc-link-search={}", out.display());
+    println!("cargo::rerun-if-changed=memory.x");
+}

@@ -1,0 +1,136 @@
+//! The simulator end to end: determinism on the mock clock, zero allocations in the loop,
+//! the command line's JSON and figures, and its errors on bad input.
+
+use std::process::Command;
+
+use actionmap_controller::Config;
+use actionmap_core::synth;
+use firmware_sim::alloc_count::Counting;
+use firmware_sim::policy::{synthetic_spec, Input, Policy, Source};
+use firmware_sim::sim::{self, Clock, Faults, Record, Setup};
+
+#[global_allocator]
+static ALLOCATOR: Counting = Counting;
+
+fn run(clock: Clock, input: Input, seed: u64, faults: Faults) -> Record {
+    let spec = synthetic_spec([24, 24, 12], 8).unwrap();
+    let source = Source::Synthetic {
+        rng: synth::Rng::new(seed),
+        goal_ticks: 1000,
+    };
+    let policy = Policy::new(source, spec);
+    let setup = Setup {
+        ticks: 3000,
+        policy_hz: 10.0,
+        input,
+        clock,
+        faults,
+        config: Config::default(),
+    };
+    sim::run(&setup, policy, None).unwrap()
+}
+
+fn bits(r: &Record) -> Vec<u32> {
+    r.samples
+        .iter()
+        .flat_map(|s| s.setpoint.iter().chain(&s.plant).map(|v| v.to_bits()))
+        .collect()
+}
+
+#[test]
+fn mock_clock_is_bit_identical_and_depends_on_the_inputs() {
+    let faults = Faults {
+        stall: Some((1200, 1700)),
+        corrupt_every: 7,
+        flatten_every: 5,
+    };
+    let mock = Clock::Mock { latency: 30 };
+    for input in [Input::Logits, Input::Decoded] {
+        let (a, b) = (run(mock, input, 1, faults), run(mock, input, 1, faults));
+        assert_eq!(a.hash, b.hash);
+        assert_eq!(bits(&a), bits(&b));
+        assert_eq!(a.events, b.events);
+        assert!(a.stats.accepted > 10, "{:?}", a.stats);
+        let kinds: Vec<&str> = a.events.iter().map(|(_, e)| e.kind()).collect();
+        for k in ["hold", "rejected", "low_confidence"] {
+            assert!(kinds.contains(&k), "{input:?}: no {k} event in {kinds:?}");
+        }
+        assert_ne!(
+            a.hash,
+            run(mock, input, 2, faults).hash,
+            "another seed, another trajectory"
+        );
+    }
+}
+
+#[test]
+fn the_loop_does_not_allocate() {
+    let mock = run(
+        Clock::Mock { latency: 30 },
+        Input::Logits,
+        1,
+        Faults::default(),
+    );
+    assert_eq!(mock.allocations_in_loop, 0);
+    let spin = std::time::Duration::from_micros(100);
+    let rt = run(
+        Clock::RealTime { spin },
+        Input::Decoded,
+        1,
+        Faults::default(),
+    );
+    assert_eq!(rt.allocations_in_loop, 0);
+    assert!(rt.ticks > 0 && rt.periods >= 3000 && rt.wake_late_ns.len() as u64 == rt.ticks);
+    assert!(rt.stats.accepted > 0, "{:?}", rt.stats);
+}
+
+#[test]
+fn command_line_writes_the_report_and_figures() {
+    let dir = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("cli");
+    let json = dir.join("run.json");
+    let out = Command::new(env!("CARGO_BIN_EXE_firmware-sim"))
+        .args(["--seconds", "2", "--grid", "16x16x8", "--faults", "--json"])
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    assert!(r["ticks"].as_u64().unwrap() > 1000);
+    assert!(r["deadline_misses"].is_u64());
+    for p in ["p50", "p99", "max"] {
+        assert!(r["tick_us"][p].as_f64().unwrap() > 0.0, "tick_us.{p}");
+    }
+    assert_eq!(r["allocations_in_loop"].as_u64(), Some(0));
+    assert!(!r["safety_events"].as_array().unwrap().is_empty());
+    assert!(r["jitter_histogram"].is_array());
+    for f in r["figures"].as_array().unwrap() {
+        let bytes = std::fs::read(f.as_str().unwrap()).unwrap();
+        assert_eq!(&bytes[1..4], b"PNG");
+    }
+}
+
+#[test]
+fn bad_input_is_a_typed_error_not_a_panic() {
+    let cases: [(&[&str], &str); 4] = [
+        (&["--grid", "4x4"], "expected NXxNYxNZ"),
+        (&["--grid", "300x8x8"], "invalid grid axis"),
+        (&["--input", "features"], "needs a trained head"),
+        (&["--seconds", "0"], "--seconds 0 must be in"),
+    ];
+    for (args, msg) in cases {
+        let out = Command::new(env!("CARGO_BIN_EXE_firmware-sim"))
+            .args(args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains(msg),
+            "{args:?}: {err}"
+        );
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+}
