@@ -5,7 +5,10 @@
 //!   decoder `topk:10:1.0`, for the orderings `random`, `ascending`, `descending`, `equal`;
 //! - `decode_chunk8/CASE`: the whole 8-slot chunk, same orderings;
 //! - `softargmax/exact` and `softargmax/fast`: full-grid `softargmax:1.0` on one random
-//!   translation heatmap with `libm::expf` and `math::exp_fast`.
+//!   translation heatmap with `libm::expf` and `math::exp_fast`;
+//! - `confidence/exact` and `confidence/fast`: `Decoder::confidence` of `topk:10:1.0` (and its
+//!   `:fast` form, the controller's) on the same heatmap, the full-grid pass a control loop
+//!   budgets for, beside `confidence/decode`, the decode of that heatmap.
 //!
 //! The logits come from `common/logits.rs`, shared with `examples/bench_logits.rs`, which writes
 //! them for the numpy comparison. Run everything with `bash bench/decode.sh`.
@@ -92,12 +95,36 @@ fn bench_fast_exp(c: &mut Criterion) {
     g.finish();
 }
 
+fn bench_confidence(c: &mut Criterion) {
+    let spec = spec();
+    let mut scratch: TopK = TopK::new();
+    let case = Case::new(Ordering::Random);
+    let (z, _, _) = case.slot(0);
+    let mut g = c.benchmark_group("confidence");
+    g.bench_function("decode", |b| {
+        b.iter(|| {
+            spec.decoder
+                .decode(black_box(&spec.trans_grid), black_box(z), &mut scratch)
+        })
+    });
+    for (name, d) in [("exact", "topk:10:1.0"), ("fast", "topk:10:1.0:fast")] {
+        let Ok(d) = d.parse::<Decoder>() else {
+            eprintln!("bad decoder {d}");
+            std::process::exit(2)
+        };
+        g.bench_function(name, |b| {
+            b.iter(|| d.confidence(black_box(&spec.trans_grid), black_box(z), &mut scratch))
+        });
+    }
+    g.finish();
+}
+
 criterion_group! {
     name = benches;
     config = Criterion::default()
         .warm_up_time(Duration::from_secs(1))
         .measurement_time(Duration::from_secs(2))
         .sample_size(60);
-    targets = bench_actions, bench_fast_exp
+    targets = bench_actions, bench_fast_exp, bench_confidence
 }
 criterion_main!(benches);

@@ -278,15 +278,10 @@ impl Decoder {
             _ => Exp::Exact,
         };
         let m = math::max_finite(z, What::Logits)?;
-        let mut acc = 0.0f32;
-        let mut acc_z = 0.0f32;
-        for &x in z {
-            let e = exp.exp(x - m);
-            acc += e;
-            // A weight that underflowed adds nothing; skipping it keeps out 0 * -inf, the NaN of
-            // logits more than f32::MAX apart.
-            acc_z += if e > 0.0 { e * (x - m) } else { 0.0 };
-        }
+        let (acc, acc_z) = match exp {
+            Exp::Exact => exp_moments(z, m, libm::expf),
+            Exp::Fast => exp_moments(z, m, math::exp_fast),
+        };
         // H = lse - E_p[z]; with zs = z - m: H = ln(acc) - acc_z / acc.
         let ln_acc = libm::logf(acc);
         let entropy = if z.len() > 1 {
@@ -309,6 +304,29 @@ impl Decoder {
             entropy: entropy.clamp(0.0, 1.0),
         })
     }
+}
+
+/// `sum e^(z - m)` and `sum e^(z - m) (z - m)`, in blocks whose exponentials are formed first and
+/// summed in eight lanes, so both loops vectorize (a single running sum cannot: each add waits
+/// on the last, which made this pass the controller's costliest tick on a 48x48x24 grid).
+fn exp_moments(z: &[f32], m: f32, exp: impl Fn(f32) -> f32) -> (f32, f32) {
+    const BLOCK: usize = 256;
+    let mut buf = [0.0f32; BLOCK];
+    let (mut acc, mut acc_z) = (math::Lanes::default(), math::Lanes::default());
+    for c in z.chunks(BLOCK) {
+        let e = buf.get_mut(..c.len()).unwrap_or_default();
+        for (e, &x) in e.iter_mut().zip(c) {
+            *e = exp(x - m);
+        }
+        acc.add(e);
+        // A weight that underflowed adds nothing; skipping it keeps out 0 * -inf, the NaN of
+        // logits more than f32::MAX apart.
+        for (e, &x) in e.iter_mut().zip(c) {
+            *e = if *e > 0.0 { *e * (x - m) } else { 0.0 };
+        }
+        acc_z.add(e);
+    }
+    (acc.total(), acc_z.total())
 }
 
 fn check_len(grid: &Grid3, z: &[f32]) -> Result<()> {
