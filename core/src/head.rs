@@ -44,21 +44,18 @@ pub struct Head<'a> {
     tensors: heapless::Vec<TensorSpec, MAX_TENSORS>,
 }
 
+/// A buffer of `actual` elements where exactly `expected` are needed.
 fn need(what: What, expected: usize, actual: usize) -> Result<()> {
-    if expected == actual {
-        Ok(())
-    } else {
-        Err(Error::Length {
-            what,
-            expected,
-            actual,
-        })
-    }
+    length(what, expected, actual, actual == expected)
 }
 
 /// A buffer of `actual` elements where at least `expected` are needed.
 fn at_least(what: What, expected: usize, actual: usize) -> Result<()> {
-    if actual >= expected {
+    length(what, expected, actual, actual >= expected)
+}
+
+fn length(what: What, expected: usize, actual: usize, ok: bool) -> Result<()> {
+    if ok {
         Ok(())
     } else {
         Err(Error::Length {

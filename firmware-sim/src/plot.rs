@@ -1,16 +1,13 @@
 //! The PNG figures: the trajectory (setpoint and plant per axis, gripper) and the latency
-//! histograms. Text uses the `font8x8` bitmap font, so no system font is needed.
+//! histograms, drawn with the trainer's canvas (bitmap text, atomic PNG writes).
 
 use std::path::Path;
 
-use plotters::backend::RGBPixel;
-use plotters::coord::Shift;
+use actionmap_trainer::plot::canvas::{render, text, Align, Area, DrawResult};
 use plotters::prelude::*;
 
 use crate::report::{Bucket, Report};
 
-type Area<'a> = DrawingArea<BitMapBackend<'a, RGBPixel>, Shift>;
-type DrawResult = Result<(), Box<dyn std::error::Error>>;
 /// A named, colored line of `(seconds, value)` points.
 type Series<'n> = (&'n str, RGBColor, Vec<(f64, f64)>);
 
@@ -20,51 +17,6 @@ const AXIS_COLORS: [RGBColor; 3] = [
     RGBColor(44, 160, 44),
     RGBColor(214, 39, 40),
 ];
-
-/// Draws `s` with its top-left corner at `(x, y)`, `scale` pixels per font pixel.
-fn text(area: &Area<'_>, s: &str, (x, y): (i32, i32), scale: i32, color: RGBColor) -> DrawResult {
-    for (i, c) in s.chars().enumerate() {
-        let glyph = font8x8::legacy::BASIC_LEGACY
-            .get(c as usize)
-            .copied()
-            .unwrap_or(font8x8::legacy::BASIC_LEGACY[usize::from(b'?')]);
-        let gx = x + i as i32 * 8 * scale;
-        for (row, bits) in glyph.iter().enumerate() {
-            for col in 0..8 {
-                if bits & (1 << col) != 0 {
-                    let (px, py) = (gx + col * scale, y + row as i32 * scale);
-                    area.draw(&Rectangle::new(
-                        [(px, py), (px + scale, py + scale)],
-                        color.filled(),
-                    ))?;
-                }
-            }
-        }
-    }
-    Ok(())
-}
-
-/// Renders a `(w, h)` RGB figure with `draw` into a PNG at `path`.
-fn render(
-    path: &Path,
-    (w, h): (u32, u32),
-    draw: impl FnOnce(&Area<'_>) -> DrawResult,
-) -> DrawResult {
-    let mut buf = vec![255u8; w as usize * h as usize * 3];
-    {
-        let root = BitMapBackend::<RGBPixel>::with_buffer_and_format(&mut buf, (w, h))?
-            .into_drawing_area();
-        root.fill(&WHITE)?;
-        draw(&root)?;
-        root.present()?;
-    }
-    let file = std::fs::File::create(path)?;
-    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w, h);
-    enc.set_color(png::ColorType::Rgb);
-    enc.set_depth(png::BitDepth::Eight);
-    enc.write_header()?.write_image_data(&buf)?;
-    Ok(())
-}
 
 /// A panel: frame, title, y range labels, and the series (x in seconds).
 fn panel(area: &Area<'_>, title: &str, x_range: (f64, f64), series: &[Series<'_>]) -> DrawResult {
@@ -90,14 +42,22 @@ fn panel(area: &Area<'_>, title: &str, x_range: (f64, f64), series: &[Series<'_>
         [(l, t), (w - r, h - b)],
         TEXT.stroke_width(1),
     ))?;
-    text(area, title, (l, 6), 2, TEXT)?;
-    text(area, &format!("{hi:.3}"), (4, t), 1, TEXT)?;
-    text(area, &format!("{lo:.3}"), (4, h - b - 8), 1, TEXT)?;
+    text(area, title, (l, 6), 2, Align::Left, TEXT)?;
+    text(area, &format!("{hi:.3}"), (4, t), 1, Align::Left, TEXT)?;
+    text(
+        area,
+        &format!("{lo:.3}"),
+        (4, h - b - 8),
+        1,
+        Align::Left,
+        TEXT,
+    )?;
     text(
         area,
         &format!("{:.1} s", x_range.0),
         (l, h - b + 6),
         1,
+        Align::Left,
         TEXT,
     )?;
     text(
@@ -105,6 +65,7 @@ fn panel(area: &Area<'_>, title: &str, x_range: (f64, f64), series: &[Series<'_>
         &format!("{:.1} s", x_range.1),
         (w - r - 48, h - b + 6),
         1,
+        Align::Left,
         TEXT,
     )?;
     for (i, (name, color, pts)) in series.iter().enumerate() {
@@ -117,7 +78,7 @@ fn panel(area: &Area<'_>, title: &str, x_range: (f64, f64), series: &[Series<'_>
             [(w - r + 8, ly + 2), (w - r + 24, ly + 5)],
             color.filled(),
         ))?;
-        text(area, name, (w - r + 28, ly), 1, TEXT)?;
+        text(area, name, (w - r + 28, ly), 1, Align::Left, TEXT)?;
     }
     Ok(())
 }
@@ -129,7 +90,7 @@ pub fn trajectory(report: &Report, tick_hz: f64, path: &Path) -> DrawResult {
         tr.first().map_or(0.0, |s| s.tick as f64 / tick_hz),
         tr.last().map_or(1.0, |s| s.tick as f64 / tick_hz),
     );
-    render(path, (1100, 900), |root| {
+    Ok(render(path, (1100, 900), |root| {
         let panels = root.split_evenly((4, 1));
         for (a, area) in panels.iter().take(3).enumerate() {
             let light = AXIS_COLORS[a].mix(0.45);
@@ -185,14 +146,14 @@ pub fn trajectory(report: &Report, tick_hz: f64, path: &Path) -> DrawResult {
             )?;
         }
         Ok(())
-    })
+    })?)
 }
 
 fn bars(area: &Area<'_>, title: &str, buckets: &[Bucket], color: RGBColor) -> DrawResult {
     let (w, h) = area.dim_in_pixel();
     let (w, h) = (w as i32, h as i32);
     let (l, r, t, b) = (20, 20, 30, 40);
-    text(area, title, (l, 6), 2, TEXT)?;
+    text(area, title, (l, 6), 2, Align::Left, TEXT)?;
     let max = buckets.iter().map(|b| b.count).max().unwrap_or(1).max(1) as f64;
     let n = buckets.len() as i32;
     let bw = (w - l - r) / n.max(1);
@@ -209,14 +170,29 @@ fn bars(area: &Area<'_>, title: &str, buckets: &[Bucket], color: RGBColor) -> Dr
             [(x0 + 2, top), (x0 + bw - 2, h - b)],
             color.filled(),
         ))?;
-        text(area, &bk.count.to_string(), (x0 + 2, top - 10), 1, TEXT)?;
-        text(area, &format!("{}", bk.lo_us), (x0 + 2, h - b + 6), 1, TEXT)?;
+        text(
+            area,
+            &bk.count.to_string(),
+            (x0 + 2, top - 10),
+            1,
+            Align::Left,
+            TEXT,
+        )?;
+        text(
+            area,
+            &format!("{}", bk.lo_us),
+            (x0 + 2, h - b + 6),
+            1,
+            Align::Left,
+            TEXT,
+        )?;
     }
     text(
         area,
         "us (bucket lower edge), log count",
         (l, h - 16),
         1,
+        Align::Left,
         TEXT,
     )?;
     Ok(())
@@ -224,7 +200,7 @@ fn bars(area: &Area<'_>, title: &str, buckets: &[Bucket], color: RGBColor) -> Dr
 
 /// Writes the latency figure: per-tick compute time and (real time) wake-up lateness.
 pub fn latency(report: &Report, path: &Path) -> DrawResult {
-    render(path, (1100, 700), |root| {
+    Ok(render(path, (1100, 700), |root| {
         let panels = root.split_evenly((2, 1));
         let t = &report.tick_us;
         if let Some(a) = panels.first() {
@@ -245,8 +221,15 @@ pub fn latency(report: &Report, path: &Path) -> DrawResult {
             );
             bars(a, &title, h, AXIS_COLORS[2])?;
         } else if let Some(a) = panels.get(1) {
-            text(a, "mock clock: no wake-up jitter", (20, 20), 2, TEXT)?;
+            text(
+                a,
+                "mock clock: no wake-up jitter",
+                (20, 20),
+                2,
+                Align::Left,
+                TEXT,
+            )?;
         }
         Ok(())
-    })
+    })?)
 }

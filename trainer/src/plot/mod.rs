@@ -1,16 +1,18 @@
 //! PNG figures: the loss curve of a fit and the paper's per-slot heatmap figure.
 //!
 //! Plotters rasterizes into an in-memory RGB buffer, the `png` crate encodes it, and the file is
-//! written atomically ([`crate::io::write_atomic`]). Text (titles, tick labels, legends) uses a
-//! small built-in 5x7 bitmap font in capitals, so no system font library is needed.
+//! written atomically ([`crate::io::write_atomic`]); [`canvas`] holds those drawing primitives,
+//! shared with the firmware simulator's figures.
+
+pub mod canvas;
 
 use std::path::{Path, PathBuf};
 
 use actionmap_core::spec::HeadKind;
 use actionmap_core::{Grid3, HeadSpec};
-use plotters::backend::RGBPixel;
-use plotters::coord::Shift;
 use plotters::prelude::*;
+
+use canvas::{render, text, text_width, Align, Area, DrawResult};
 
 use crate::model::Model;
 use crate::train::CurvePoint;
@@ -95,9 +97,6 @@ pub enum PlotError {
     },
 }
 
-type Area<'a> = DrawingArea<BitMapBackend<'a, RGBPixel>, Shift>;
-type DrawResult = Result<(), Box<dyn std::error::Error>>;
-
 const GRID_GRAY: RGBColor = RGBColor(225, 225, 225);
 const TEXT: RGBColor = RGBColor(30, 30, 30);
 const TRAIN_RAW: RGBColor = RGBColor(160, 196, 228);
@@ -106,154 +105,6 @@ const VAL: RGBColor = RGBColor(255, 127, 14);
 const DECODED: RGBColor = RGBColor(255, 40, 40);
 
 // Filled rectangles cover `[x0, x1) x [y0, y1)`; outlines include both corners.
-
-/// Draws a `(w, h)` RGB figure with `draw` and writes it as PNG at `path`.
-fn render(
-    path: &Path,
-    (w, h): (u32, u32),
-    draw: impl FnOnce(&Area<'_>) -> DrawResult,
-) -> Result<(), PlotError> {
-    let draw_err = |e: &dyn std::fmt::Display| PlotError::Draw {
-        path: path.to_path_buf(),
-        msg: e.to_string(),
-    };
-    let mut buf = vec![255u8; w as usize * h as usize * 3];
-    {
-        let backend = BitMapBackend::<RGBPixel>::with_buffer_and_format(&mut buf, (w, h))
-            .map_err(|e| draw_err(&e))?;
-        let root = backend.into_drawing_area();
-        root.fill(&WHITE).map_err(|e| draw_err(&e))?;
-        draw(&root).map_err(|e| draw_err(&e))?;
-        root.present().map_err(|e| draw_err(&e))?;
-    }
-    let mut png_bytes = Vec::new();
-    {
-        let mut enc = png::Encoder::new(&mut png_bytes, w, h);
-        enc.set_color(png::ColorType::Rgb);
-        enc.set_depth(png::BitDepth::Eight);
-        enc.write_header()
-            .and_then(|mut wr| wr.write_image_data(&buf))
-            .map_err(|e| PlotError::Encode {
-                path: path.to_path_buf(),
-                msg: e.to_string(),
-            })?;
-    }
-    crate::io::write_atomic(path, &png_bytes).map_err(|source| PlotError::Io {
-        path: path.to_path_buf(),
-        source,
-    })
-}
-
-// ---------------------------------------------------------------------------------------------
-// Text: a 5x7 bitmap font (capitals, digits, punctuation).
-
-/// Rows of a 5x7 glyph, top to bottom, bit 4 leftmost; lowercase letters draw as capitals and
-/// unknown characters as `?`.
-fn glyph(c: char) -> [u8; 7] {
-    match c.to_ascii_uppercase() {
-        '0' => [0x0E, 0x11, 0x13, 0x15, 0x19, 0x11, 0x0E],
-        '1' => [0x04, 0x0C, 0x04, 0x04, 0x04, 0x04, 0x0E],
-        '2' => [0x0E, 0x11, 0x01, 0x02, 0x04, 0x08, 0x1F],
-        '3' => [0x1F, 0x02, 0x04, 0x02, 0x01, 0x11, 0x0E],
-        '4' => [0x02, 0x06, 0x0A, 0x12, 0x1F, 0x02, 0x02],
-        '5' => [0x1F, 0x10, 0x1E, 0x01, 0x01, 0x11, 0x0E],
-        '6' => [0x06, 0x08, 0x10, 0x1E, 0x11, 0x11, 0x0E],
-        '7' => [0x1F, 0x01, 0x02, 0x04, 0x08, 0x08, 0x08],
-        '8' => [0x0E, 0x11, 0x11, 0x0E, 0x11, 0x11, 0x0E],
-        '9' => [0x0E, 0x11, 0x11, 0x0F, 0x01, 0x02, 0x0C],
-        'A' => [0x0E, 0x11, 0x11, 0x1F, 0x11, 0x11, 0x11],
-        'B' => [0x1E, 0x11, 0x11, 0x1E, 0x11, 0x11, 0x1E],
-        'C' => [0x0E, 0x11, 0x10, 0x10, 0x10, 0x11, 0x0E],
-        'D' => [0x1C, 0x12, 0x11, 0x11, 0x11, 0x12, 0x1C],
-        'E' => [0x1F, 0x10, 0x10, 0x1E, 0x10, 0x10, 0x1F],
-        'F' => [0x1F, 0x10, 0x10, 0x1E, 0x10, 0x10, 0x10],
-        'G' => [0x0E, 0x11, 0x10, 0x17, 0x11, 0x11, 0x0F],
-        'H' => [0x11, 0x11, 0x11, 0x1F, 0x11, 0x11, 0x11],
-        'I' => [0x0E, 0x04, 0x04, 0x04, 0x04, 0x04, 0x0E],
-        'J' => [0x07, 0x02, 0x02, 0x02, 0x02, 0x12, 0x0C],
-        'K' => [0x11, 0x12, 0x14, 0x18, 0x14, 0x12, 0x11],
-        'L' => [0x10, 0x10, 0x10, 0x10, 0x10, 0x10, 0x1F],
-        'M' => [0x11, 0x1B, 0x15, 0x15, 0x11, 0x11, 0x11],
-        'N' => [0x11, 0x11, 0x19, 0x15, 0x13, 0x11, 0x11],
-        'O' => [0x0E, 0x11, 0x11, 0x11, 0x11, 0x11, 0x0E],
-        'P' => [0x1E, 0x11, 0x11, 0x1E, 0x10, 0x10, 0x10],
-        'Q' => [0x0E, 0x11, 0x11, 0x11, 0x15, 0x12, 0x0D],
-        'R' => [0x1E, 0x11, 0x11, 0x1E, 0x14, 0x12, 0x11],
-        'S' => [0x0F, 0x10, 0x10, 0x0E, 0x01, 0x01, 0x1E],
-        'T' => [0x1F, 0x04, 0x04, 0x04, 0x04, 0x04, 0x04],
-        'U' => [0x11, 0x11, 0x11, 0x11, 0x11, 0x11, 0x0E],
-        'V' => [0x11, 0x11, 0x11, 0x11, 0x11, 0x0A, 0x04],
-        'W' => [0x11, 0x11, 0x11, 0x15, 0x15, 0x15, 0x0A],
-        'X' => [0x11, 0x11, 0x0A, 0x04, 0x0A, 0x11, 0x11],
-        'Y' => [0x11, 0x11, 0x11, 0x0A, 0x04, 0x04, 0x04],
-        'Z' => [0x1F, 0x01, 0x02, 0x04, 0x08, 0x10, 0x1F],
-        ' ' => [0; 7],
-        '.' => [0, 0, 0, 0, 0, 0x0C, 0x0C],
-        ',' => [0, 0, 0, 0, 0x0C, 0x04, 0x08],
-        '-' => [0, 0, 0, 0x1F, 0, 0, 0],
-        '+' => [0, 0x04, 0x04, 0x1F, 0x04, 0x04, 0],
-        ':' => [0, 0x0C, 0x0C, 0, 0x0C, 0x0C, 0],
-        '/' => [0, 0x01, 0x02, 0x04, 0x08, 0x10, 0],
-        '(' => [0x02, 0x04, 0x08, 0x08, 0x08, 0x04, 0x02],
-        ')' => [0x08, 0x04, 0x02, 0x02, 0x02, 0x04, 0x08],
-        '[' => [0x0E, 0x08, 0x08, 0x08, 0x08, 0x08, 0x0E],
-        ']' => [0x0E, 0x02, 0x02, 0x02, 0x02, 0x02, 0x0E],
-        '_' => [0, 0, 0, 0, 0, 0, 0x1F],
-        '=' => [0, 0, 0x1F, 0, 0x1F, 0, 0],
-        '%' => [0x18, 0x19, 0x02, 0x04, 0x08, 0x13, 0x03],
-        '#' => [0x0A, 0x0A, 0x1F, 0x0A, 0x1F, 0x0A, 0x0A],
-        '*' => [0, 0x04, 0x15, 0x0E, 0x15, 0x04, 0],
-        '\'' => [0x04, 0x04, 0x08, 0, 0, 0, 0],
-        '<' => [0x02, 0x04, 0x08, 0x10, 0x08, 0x04, 0x02],
-        '>' => [0x08, 0x04, 0x02, 0x01, 0x02, 0x04, 0x08],
-        _ => [0x0E, 0x11, 0x01, 0x02, 0x04, 0, 0x04],
-    }
-}
-
-/// Horizontal placement of a text relative to its x coordinate.
-#[derive(Clone, Copy)]
-enum Align {
-    Left,
-    Center,
-    Right,
-}
-
-/// Width in pixels of `s` at `scale`.
-fn text_width(s: &str, scale: i32) -> i32 {
-    let n = s.chars().count() as i32;
-    (n * 6 - 1).max(0) * scale
-}
-
-/// Draws `s` with its top at `y`, aligned on `x`.
-fn text(
-    area: &Area<'_>,
-    s: &str,
-    (x, y): (i32, i32),
-    scale: i32,
-    align: Align,
-    color: RGBColor,
-) -> DrawResult {
-    let x0 = match align {
-        Align::Left => x,
-        Align::Center => x - text_width(s, scale) / 2,
-        Align::Right => x - text_width(s, scale),
-    };
-    for (i, c) in s.chars().enumerate() {
-        let gx = x0 + i as i32 * 6 * scale;
-        for (row, bits) in glyph(c).iter().enumerate() {
-            for col in 0..5 {
-                if bits & (0x10 >> col) != 0 {
-                    let (px, py) = (gx + col * scale, y + row as i32 * scale);
-                    area.draw(&Rectangle::new(
-                        [(px, py), (px + scale, py + scale)],
-                        color.filled(),
-                    ))?;
-                }
-            }
-        }
-    }
-    Ok(())
-}
 
 /// A short label for an axis value: up to 3 significant digits, exponent form when tiny or huge.
 fn fmt_num(v: f64) -> String {
