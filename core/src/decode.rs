@@ -109,16 +109,6 @@ pub const ABLATION: [Decoder; 11] = [
     Decoder::Argmax,
 ];
 
-/// How sure a branch is of its decoded point, for a controller's safety monitor.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Confidence {
-    /// Softmax (T = 1) mass of the bins the decoder used: the top-k set, the argmax bin, or for
-    /// full-grid soft-argmax the 3x3x3 neighbourhood of the argmax.
-    pub peak_mass: f32,
-    /// Entropy of the softmax over the whole grid divided by `ln(bins)`: 0 is one-hot, 1 uniform.
-    pub entropy: f32,
-}
-
 /// Weighted sums per axis: plain for linear axes, sine/cosine for periodic ones.
 struct Mean3<'g> {
     grid: &'g Grid3,
@@ -263,73 +253,9 @@ impl Decoder {
             Decoder::SoftArgmax { temperature, exp } => Ok(soft_argmax(grid, z, temperature, exp)?),
         }
     }
-
-    /// The decoder's [`Confidence`] for logits `z` over `grid`.
-    pub fn confidence<const K: usize, const M: usize>(
-        &self,
-        grid: &Grid3,
-        z: &[f32],
-        scratch: &mut TopK<K, M>,
-    ) -> Result<Confidence> {
-        self.validate()?;
-        check_len(grid, z)?;
-        let exp = match *self {
-            Decoder::TopK { exp, .. } | Decoder::SoftArgmax { exp, .. } => exp,
-            _ => Exp::Exact,
-        };
-        let m = math::max_finite(z, What::Logits)?;
-        let (acc, acc_z) = match exp {
-            Exp::Exact => exp_moments(z, m, libm::expf),
-            Exp::Fast => exp_moments(z, m, math::exp_fast),
-        };
-        // H = lse - E_p[z]; with zs = z - m: H = ln(acc) - acc_z / acc.
-        let ln_acc = libm::logf(acc);
-        let entropy = if z.len() > 1 {
-            (ln_acc - acc_z / acc) / libm::logf(z.len() as f32)
-        } else {
-            0.0
-        };
-        let p = |x: f32| exp.exp(x - m - ln_acc);
-        let peak_mass = match *self {
-            Decoder::TopK { k, .. } | Decoder::Mean { k } => scratch
-                .select(z, usize::from(k).min(z.len()))?
-                .iter()
-                .map(|c| p(c.value))
-                .sum(),
-            Decoder::Argmax => p(m),
-            Decoder::SoftArgmax { .. } => neighbourhood_mass(grid, z, argmax(z)?, p),
-        };
-        Ok(Confidence {
-            peak_mass: peak_mass.min(1.0),
-            entropy: entropy.clamp(0.0, 1.0),
-        })
-    }
 }
 
-/// `sum e^(z - m)` and `sum e^(z - m) (z - m)`, in blocks whose exponentials are formed first and
-/// summed in eight lanes, so both loops vectorize (a single running sum cannot: each add waits
-/// on the last, which made this pass the controller's costliest tick on a 48x48x24 grid).
-fn exp_moments(z: &[f32], m: f32, exp: impl Fn(f32) -> f32) -> (f32, f32) {
-    const BLOCK: usize = 256;
-    let mut buf = [0.0f32; BLOCK];
-    let (mut acc, mut acc_z) = (math::Lanes::default(), math::Lanes::default());
-    for c in z.chunks(BLOCK) {
-        let e = buf.get_mut(..c.len()).unwrap_or_default();
-        for (e, &x) in e.iter_mut().zip(c) {
-            *e = exp(x - m);
-        }
-        acc.add(e);
-        // A weight that underflowed adds nothing; skipping it keeps out 0 * -inf, the NaN of
-        // logits more than f32::MAX apart.
-        for (e, &x) in e.iter_mut().zip(c) {
-            *e = if *e > 0.0 { *e * (x - m) } else { 0.0 };
-        }
-        acc_z.add(e);
-    }
-    (acc.total(), acc_z.total())
-}
-
-fn check_len(grid: &Grid3, z: &[f32]) -> Result<()> {
+pub(crate) fn check_len(grid: &Grid3, z: &[f32]) -> Result<()> {
     if z.len() == grid.bins() {
         Ok(())
     } else {
@@ -339,31 +265,6 @@ fn check_len(grid: &Grid3, z: &[f32]) -> Result<()> {
             actual: z.len(),
         })
     }
-}
-
-/// Softmax mass of the 3x3x3 block around voxel `center` (clipped at the grid's faces).
-fn neighbourhood_mass(grid: &Grid3, z: &[f32], center: usize, p: impl Fn(f32) -> f32) -> f32 {
-    let Some(c) = grid.unravel(center) else {
-        return 0.0;
-    };
-    let mut mass = 0.0;
-    for dx in 0..3 {
-        for dy in 0..3 {
-            for dz in 0..3 {
-                let i = [
-                    (c[0] + dx).checked_sub(1),
-                    (c[1] + dy).checked_sub(1),
-                    (c[2] + dz).checked_sub(1),
-                ];
-                if let [Some(x), Some(y), Some(zz)] = i {
-                    if let Some(v) = grid.ravel([x, y, zz]).and_then(|f| z.get(f)) {
-                        mass += p(*v);
-                    }
-                }
-            }
-        }
-    }
-    mass
 }
 
 /// Full-grid soft-argmax via per-axis marginals: `bins` exponentials, `3 * n` center terms.

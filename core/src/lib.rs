@@ -3,6 +3,7 @@
 #![forbid(unsafe_code)]
 #![deny(missing_docs)]
 
+pub mod confidence;
 pub mod decode;
 pub mod error;
 pub mod format;
@@ -19,7 +20,8 @@ pub mod synth;
 pub mod target;
 pub mod topk;
 
-pub use decode::{Confidence, Decoder, ABLATION};
+pub use confidence::{Confidence, ConfidencePass};
+pub use decode::{Decoder, ABLATION};
 pub use error::{Error, Result};
 pub use grid::{Axis, FixedGrid, Grid3, Heatmap};
 pub use gripper::{Gripper, GripperMap};

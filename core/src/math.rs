@@ -201,7 +201,7 @@ pub fn sum(z: &[f32]) -> f32 {
 
 /// A running sum in eight lanes: element `i` of a stream goes to lane `i % 8`, so a stream
 /// added in pieces whose lengths are multiples of 8 sums exactly as [`sum`] of the whole.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Lanes([f32; LANES]);
 
 impl Lanes {

@@ -3493,3 +3493,55 @@ fn forward_equals_forward_slot_bit_for_bit() {
         ));
     }
 }
+
+#[test]
+fn confidence_pass_in_any_steps_equals_the_one_shot_confidence() {
+    // 1,100 bins: four whole blocks of 256 and a partial one.
+    let grid = Grid3::cube(ax(-1.0, 1.0, 11), [11, 10, 10]).unwrap();
+    let mut rng = Rng::new(3);
+    let z: Vec<f32> = (0..grid.bins()).map(|_| 3.0 * rng.normal()).collect();
+    let mut top = TopK::<1024, 4096>::new();
+    for spec in [
+        "topk:10:1.0",
+        "topk:5:0.5:fast",
+        "softargmax:1.0",
+        "mean:100",
+        "argmax",
+    ] {
+        let d: Decoder = spec.parse().unwrap();
+        let whole = d.confidence(&grid, &z, &mut top).unwrap();
+        for step in [0, 1, 256, 300, 5000] {
+            let mut pass = d.confidence_pass(&grid, &z).unwrap();
+            let mut calls = 0;
+            while !pass.advance(&z, step) {
+                calls += 1;
+                // Not done yet: finishing is an error naming how far the pass got.
+                assert!(matches!(
+                    pass.finish(&grid, &z, &mut top),
+                    Err(Error::Length {
+                        what: What::Logits,
+                        expected: 1100,
+                        ..
+                    })
+                ));
+            }
+            assert!(calls <= 5, "{spec} step {step}: {calls} calls");
+            assert_eq!(
+                pass.finish(&grid, &z, &mut top).unwrap(),
+                whole,
+                "{spec} step {step}"
+            );
+        }
+    }
+    let mut nan = z.clone();
+    nan[7] = f32::NAN;
+    let d = Decoder::default();
+    assert_eq!(
+        d.confidence_pass(&grid, &nan),
+        Err(Error::NonFinite {
+            what: What::Logits,
+            index: 7
+        })
+    );
+    assert!(d.confidence_pass(&grid, &z[..10]).is_err());
+}

@@ -1,21 +1,27 @@
 //! Decoding a frame over several ticks, one bounded unit at a time.
 //!
-//! A unit is a single call into the core: one slot's forward pass ([`Head::forward_slot`]), one
-//! slot's decode ([`HeadSpec::decode_action`]: translation, rotation, gripper), or one
-//! branch's [`Decoder::confidence`]. A slot of logits costs two units (three with rotation), a
-//! slot of features one more; the controller spends [`crate::Config::units_per_tick`] units per
-//! tick, so the tick's worst case is its own constant work plus that many of the costliest unit.
+//! A unit is a single bounded call into the core: one slot's forward pass
+//! ([`Head::forward_slot`]), one slot's decode ([`HeadSpec::decode_action`]: translation,
+//! rotation, gripper), the start of a branch's confidence pass ([`Decoder::confidence_pass`]:
+//! the logits' check and maximum), or [`CONFIDENCE_BINS_PER_UNIT`] bins of it
+//! ([`ConfidencePass::advance`], the last one with [`ConfidencePass::finish`]). The controller
+//! spends [`crate::Config::units_per_tick`] units per tick, so the tick's worst case is its own
+//! constant work plus that many of the costliest unit, whatever the grid.
 //!
 //! The confidence uses the decoder's exponential switched to the core's branch-free
 //! [`actionmap_core::math::exp_fast`] (within an ulp of the exact one; the gate compares it to
 //! a threshold), which makes the full-grid pass behind it about 3x cheaper.
 
 use actionmap_core::math::Exp;
-use actionmap_core::{Action, Decoder, Head, HeadSpec, LogitsMut, TopK};
+use actionmap_core::{Action, ConfidencePass, Decoder, Head, HeadSpec, LogitsMut, TopK};
 
 use crate::chunk::{Chunk, Step};
 use crate::event::Reject;
 use crate::queue::{Frame, Payload};
+
+/// Bins of a confidence pass one unit sums: a quarter of a 48x48x24 heatmap, about as long as
+/// one decode with the fast exponential.
+pub const CONFIDENCE_BINS_PER_UNIT: usize = 16_384;
 
 /// What a unit of work left.
 // No allocator to box the chunk into; it moves by value once per decoded frame.
@@ -98,6 +104,8 @@ pub struct Job<'f> {
     stage: Stage,
     action: Option<Action>,
     peak: f32,
+    /// The current branch's confidence pass, once started.
+    pass: Option<ConfidencePass>,
 }
 
 impl<'f> Job<'f> {
@@ -127,6 +135,7 @@ impl<'f> Job<'f> {
             stage,
             action: None,
             peak: 1.0,
+            pass: None,
         })
     }
 
@@ -198,11 +207,17 @@ impl<'f> Job<'f> {
                 self.stage = Stage::ConfTrans;
             }
             Stage::ConfTrans => {
-                let c = ctx
-                    .confidence
-                    .confidence(&s.trans_grid, trans, ctx.topk)
-                    .map_err(Reject::Decode)?;
-                self.peak = c.peak_mass;
+                let Some(peak) = confidence(
+                    &mut self.pass,
+                    ctx.confidence,
+                    ctx.topk,
+                    &s.trans_grid,
+                    trans,
+                )?
+                else {
+                    return Ok(None);
+                };
+                self.peak = peak;
                 if s.rot_grid.is_none() {
                     return self.finish_slot(s);
                 }
@@ -210,11 +225,11 @@ impl<'f> Job<'f> {
             }
             Stage::ConfRot => {
                 if let Some(g) = &s.rot_grid {
-                    let c = ctx
-                        .confidence
-                        .confidence(g, rot, ctx.topk)
-                        .map_err(Reject::Decode)?;
-                    self.peak = self.peak.min(c.peak_mass);
+                    let Some(peak) = confidence(&mut self.pass, ctx.confidence, ctx.topk, g, rot)?
+                    else {
+                        return Ok(None);
+                    };
+                    self.peak = self.peak.min(peak);
                 }
                 return self.finish_slot(s);
             }
@@ -242,4 +257,25 @@ impl<'f> Job<'f> {
             Ok(None)
         }
     }
+}
+
+/// One unit of the confidence pass over `z` kept in `pass`: its start, or its next bins; the
+/// peak mass once the pass is through.
+fn confidence<const K: usize, const M: usize>(
+    pass: &mut Option<ConfidencePass>,
+    decoder: &Decoder,
+    topk: &mut TopK<K, M>,
+    grid: &actionmap_core::Grid3,
+    z: &[f32],
+) -> Result<Option<f32>, Reject> {
+    let Some(p) = pass.as_mut() else {
+        *pass = Some(decoder.confidence_pass(grid, z).map_err(Reject::Decode)?);
+        return Ok(None);
+    };
+    if !p.advance(z, CONFIDENCE_BINS_PER_UNIT) {
+        return Ok(None);
+    }
+    let c = p.finish(grid, z, topk).map_err(Reject::Decode)?;
+    *pass = None;
+    Ok(Some(c.peak_mass))
 }

@@ -1,0 +1,196 @@
+//! How sure a branch is of its decoded point: [`Confidence`], for a controller's safety monitor.
+//!
+//! Its peak mass and entropy need the softmax's normalizer, a pass over every bin.
+//! [`Decoder::confidence`] makes that pass at once; [`Decoder::confidence_pass`] returns a
+//! [`ConfidencePass`] that a control loop advances a bounded number of bins per tick, with the
+//! same result to the bit.
+//!
+//! ```
+//! use actionmap_core::{Axis, Decoder, Grid3, TopK};
+//! let grid = Grid3::cube(Axis::new(-1.0, 1.0, 8)?, [8, 8, 8])?;
+//! let mut z = [0.0f32; 512];
+//! z[100] = 12.0;
+//! let (d, mut top) = (Decoder::default(), TopK::<64, 64>::new());
+//! let whole = d.confidence(&grid, &z, &mut top)?;
+//! let mut pass = d.confidence_pass(&grid, &z)?;
+//! while !pass.advance(&z, 256) {}
+//! assert_eq!(pass.finish(&grid, &z, &mut top)?, whole);
+//! assert!(whole.peak_mass > 0.8 && whole.entropy < 0.2);
+//! # Ok::<(), actionmap_core::Error>(())
+//! ```
+
+use crate::decode::{check_len, Decoder};
+use crate::error::{Error, Result, What};
+use crate::grid::Grid3;
+use crate::math::{self, Exp, Lanes};
+use crate::topk::{argmax, TopK};
+
+/// How sure a branch is of its decoded point, for a controller's safety monitor.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Confidence {
+    /// Softmax (T = 1) mass of the bins the decoder used: the top-k set, the argmax bin, or for
+    /// full-grid soft-argmax the 3x3x3 neighbourhood of the argmax.
+    pub peak_mass: f32,
+    /// Entropy of the softmax over the whole grid divided by `ln(bins)`: 0 is one-hot, 1 uniform.
+    pub entropy: f32,
+}
+
+/// Bins a pass sums per block: exponentials formed first, then summed in eight lanes, so both
+/// loops vectorize (one running sum cannot: each add waits on the last).
+pub const BLOCK: usize = 256;
+
+/// The full-grid sums behind a [`Confidence`], accumulated a block of bins at a time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ConfidencePass {
+    decoder: Decoder,
+    exp: Exp,
+    max: f32,
+    /// `sum e^(z - max)` so far.
+    acc: Lanes,
+    /// `sum e^(z - max) (z - max)` so far.
+    acc_z: Lanes,
+    /// Bins summed so far.
+    done: usize,
+}
+
+impl Decoder {
+    /// The decoder's [`Confidence`] for logits `z` over `grid`, in one pass.
+    pub fn confidence<const K: usize, const M: usize>(
+        &self,
+        grid: &Grid3,
+        z: &[f32],
+        scratch: &mut TopK<K, M>,
+    ) -> Result<Confidence> {
+        let mut pass = self.confidence_pass(grid, z)?;
+        pass.advance(z, z.len());
+        pass.finish(grid, z, scratch)
+    }
+
+    /// Starts a [`Confidence`] pass over `z`: checks the logits and finds their maximum (one
+    /// vectorized pass); [`ConfidencePass::advance`] then sums the bins.
+    pub fn confidence_pass(&self, grid: &Grid3, z: &[f32]) -> Result<ConfidencePass> {
+        self.validate()?;
+        check_len(grid, z)?;
+        let exp = match *self {
+            Decoder::TopK { exp, .. } | Decoder::SoftArgmax { exp, .. } => exp,
+            _ => Exp::Exact,
+        };
+        Ok(ConfidencePass {
+            decoder: *self,
+            exp,
+            max: math::max_finite(z, What::Logits)?,
+            acc: Lanes::default(),
+            acc_z: Lanes::default(),
+            done: 0,
+        })
+    }
+}
+
+impl ConfidencePass {
+    /// Sums at least `bins` more bins of `z`, in whole [`BLOCK`]s (at least one), so any split
+    /// gives the same sums; returns whether every bin is summed. `z` must be the logits the
+    /// pass started on.
+    pub fn advance(&mut self, z: &[f32], bins: usize) -> bool {
+        let (start, m) = (self.done.min(z.len()), self.max);
+        let blocks = bins.div_ceil(BLOCK).max(1);
+        let end = start
+            .saturating_add(blocks.saturating_mul(BLOCK))
+            .min(z.len());
+        let part = z.get(start..end).unwrap_or_default();
+        match self.exp {
+            Exp::Exact => self.sum(part, m, libm::expf),
+            Exp::Fast => self.sum(part, m, math::exp_fast),
+        }
+        self.done = end;
+        self.is_done(z)
+    }
+
+    /// Whether every bin of `z` is summed.
+    pub fn is_done(&self, z: &[f32]) -> bool {
+        self.done >= z.len()
+    }
+
+    fn sum(&mut self, part: &[f32], m: f32, exp: impl Fn(f32) -> f32) {
+        let mut buf = [0.0f32; BLOCK];
+        for c in part.chunks(BLOCK) {
+            let e = buf.get_mut(..c.len()).unwrap_or_default();
+            for (e, &x) in e.iter_mut().zip(c) {
+                *e = exp(x - m);
+            }
+            self.acc.add(e);
+            // A weight that underflowed adds nothing; skipping it keeps out 0 * -inf, the NaN
+            // of logits more than f32::MAX apart.
+            for (e, &x) in e.iter_mut().zip(c) {
+                *e = if *e > 0.0 { *e * (x - m) } else { 0.0 };
+            }
+            self.acc_z.add(e);
+        }
+    }
+
+    /// The [`Confidence`] from the sums and the bins the decoder uses (its top-k selection, the
+    /// argmax, or the argmax's neighbourhood); an error until [`ConfidencePass::advance`] has
+    /// covered every bin.
+    pub fn finish<const K: usize, const M: usize>(
+        &self,
+        grid: &Grid3,
+        z: &[f32],
+        scratch: &mut TopK<K, M>,
+    ) -> Result<Confidence> {
+        check_len(grid, z)?;
+        if !self.is_done(z) {
+            return Err(Error::Length {
+                what: What::Logits,
+                expected: z.len(),
+                actual: self.done,
+            });
+        }
+        let (exp, m) = (self.exp, self.max);
+        let (acc, acc_z) = (self.acc.total(), self.acc_z.total());
+        // H = lse - E_p[z]; with zs = z - m: H = ln(acc) - acc_z / acc.
+        let ln_acc = libm::logf(acc);
+        let entropy = if z.len() > 1 {
+            (ln_acc - acc_z / acc) / libm::logf(z.len() as f32)
+        } else {
+            0.0
+        };
+        let p = |x: f32| exp.exp(x - m - ln_acc);
+        let peak_mass = match self.decoder {
+            Decoder::TopK { k, .. } | Decoder::Mean { k } => scratch
+                .select(z, usize::from(k).min(z.len()))?
+                .iter()
+                .map(|c| p(c.value))
+                .sum(),
+            Decoder::Argmax => p(m),
+            Decoder::SoftArgmax { .. } => neighbourhood_mass(grid, z, argmax(z)?, p),
+        };
+        Ok(Confidence {
+            peak_mass: peak_mass.min(1.0),
+            entropy: entropy.clamp(0.0, 1.0),
+        })
+    }
+}
+
+/// Softmax mass of the 3x3x3 block around voxel `center` (clipped at the grid's faces).
+fn neighbourhood_mass(grid: &Grid3, z: &[f32], center: usize, p: impl Fn(f32) -> f32) -> f32 {
+    let Some(c) = grid.unravel(center) else {
+        return 0.0;
+    };
+    let mut mass = 0.0;
+    for dx in 0..3 {
+        for dy in 0..3 {
+            for dz in 0..3 {
+                let i = [
+                    (c[0] + dx).checked_sub(1),
+                    (c[1] + dy).checked_sub(1),
+                    (c[2] + dz).checked_sub(1),
+                ];
+                if let [Some(x), Some(y), Some(zz)] = i {
+                    if let Some(v) = grid.ravel([x, y, zz]).and_then(|f| z.get(f)) {
+                        mass += p(*v);
+                    }
+                }
+            }
+        }
+    }
+    mass
+}
