@@ -262,6 +262,13 @@ pub fn log_sum_exp(z: &[f32], exp: Exp) -> f32 {
     m + libm::logf(acc.iter().sum::<f32>())
 }
 
+/// `sqrt(x)` in single precision (`libm::sqrtf`), for `no_std` users of the core that need no
+/// other `libm` function.
+#[inline]
+pub fn sqrt(x: f32) -> f32 {
+    libm::sqrtf(x)
+}
+
 /// The logistic function, stable for large `|x|`.
 pub fn sigmoid(x: f32) -> f32 {
     if x >= 0.0 {

@@ -22,7 +22,7 @@ pub fn normalize(x: &mut [f32]) -> f32 {
     let n = x.len().max(1) as f32;
     let mean = math::sum(x) / n;
     let var = x.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
-    let rstd = 1.0 / libm::sqrtf(var + LAYER_NORM_EPS);
+    let rstd = 1.0 / math::sqrt(var + LAYER_NORM_EPS);
     for v in x.iter_mut() {
         *v = (*v - mean) * rstd;
     }

@@ -109,7 +109,7 @@ pub struct Clip {
 /// Largest per-tick displacement from which braking at `delta` per tick stops within `margin`.
 fn stop_bound(margin: f32, delta: f32) -> f32 {
     let m = margin.max(0.0);
-    let quadratic = libm::sqrtf(2.0 * delta * m) - 0.5 * delta;
+    let quadratic = actionmap_core::math::sqrt(2.0 * delta * m) - 0.5 * delta;
     quadratic.max(m.min(delta))
 }
 
