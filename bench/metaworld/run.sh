@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# The MetaWorld MT10 experiment, end to end: venv (pinned, target/metaworld-venv), trainer build,
+# demonstrations, training, closed-loop evaluation through `trainer serve`, RESULTS.md + charts.
+#
+#   bash bench/metaworld/run.sh            # full run (~90 min budget on 2 cores), writes
+#                                          # bench/metaworld/RESULTS.md and *.png
+#   bash bench/metaworld/run.sh --quick    # CI smoke (3 tasks, few demos/steps/episodes);
+#                                          # outputs in target/metaworld/quick/, exit != 0 on failure
+#
+# Further arguments go to experiment.py (--fresh, --workers N, --set KEY=VALUE, --work DIR, --out DIR).
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/../.."
+VENV=target/metaworld-venv
+REQ=bench/metaworld/requirements.txt
+if [[ -d ${HOME:-/root}/.cargo/bin ]]; then export PATH="${HOME:-/root}/.cargo/bin:$PATH"; fi
+
+PY=${PYTHON:-python3.11}
+if [[ ! -x $VENV/bin/python ]] || ! cmp -s "$REQ" "$VENV/requirements.txt"; then
+    rm -rf "$VENV"
+    "$PY" -m venv "$VENV"
+    "$VENV/bin/pip" install -q --disable-pip-version-check -r "$REQ"
+    cp "$REQ" "$VENV/requirements.txt"
+fi
+"$VENV/bin/python" -m pyflakes bench/metaworld/*.py
+
+cargo build --release -q -p actionmap-trainer
+# One BLAS/OpenMP thread per process: the experiment runs two jobs on two cores.
+export OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1
+exec "$VENV/bin/python" bench/metaworld/experiment.py "$@"
