@@ -99,7 +99,15 @@ fn command_line_writes_the_report_and_figures() {
         String::from_utf8_lossy(&out.stderr)
     );
     let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
-    assert!(r["ticks"].as_u64().unwrap() > 1000);
+    // Real time: every period of the 2 s is either a tick or skipped after a late wake-up (a
+    // loaded machine skips many, so the tick count alone says little).
+    let (ticks, periods) = (r["ticks"].as_u64().unwrap(), r["periods"].as_u64().unwrap());
+    let skipped = r["skipped_periods"].as_u64().unwrap();
+    assert!(
+        ticks > 0 && periods >= 2000,
+        "{ticks} ticks of {periods} periods"
+    );
+    assert_eq!(ticks + skipped, periods, "{r}");
     assert!(r["deadline_misses"].is_u64());
     for p in ["p50", "p99", "max"] {
         assert!(r["tick_us"][p].as_f64().unwrap() > 0.0, "tick_us.{p}");
