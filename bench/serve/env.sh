@@ -46,6 +46,8 @@ serve_start() {
     local head="$1" log
     shift
     log="$work/$(basename "$head" .amap).serve.log"
+    # Created first: the server opens it only once it runs, and the poll below may come sooner.
+    : >"$log"
     "$trainer" serve "$head" --port 0 "$@" 2>"$log" &
     SERVE_PID=$!
     for _ in $(seq 300); do
