@@ -34,6 +34,13 @@ fn spec() -> HeadSpec {
     })
 }
 
+fn decoder(spec: &str) -> Decoder {
+    spec.parse().unwrap_or_else(|e| {
+        eprintln!("bad decoder {spec}: {e}");
+        std::process::exit(2)
+    })
+}
+
 fn decode_chunk(
     spec: &HeadSpec,
     case: &Case,
@@ -84,10 +91,7 @@ fn bench_fast_exp(c: &mut Criterion) {
     let (z, _, _) = case.slot(0);
     let mut g = c.benchmark_group("softargmax");
     for (name, d) in [("exact", "softargmax:1.0"), ("fast", "softargmax:1.0:fast")] {
-        let Ok(d) = d.parse::<Decoder>() else {
-            eprintln!("bad decoder {d}");
-            std::process::exit(2)
-        };
+        let d = decoder(d);
         g.bench_function(name, |b| {
             b.iter(|| d.decode(black_box(&spec.trans_grid), black_box(z), &mut scratch))
         });
@@ -108,10 +112,7 @@ fn bench_confidence(c: &mut Criterion) {
         })
     });
     for (name, d) in [("exact", "topk:10:1.0"), ("fast", "topk:10:1.0:fast")] {
-        let Ok(d) = d.parse::<Decoder>() else {
-            eprintln!("bad decoder {d}");
-            std::process::exit(2)
-        };
+        let d = decoder(d);
         g.bench_function(name, |b| {
             b.iter(|| d.confidence(black_box(&spec.trans_grid), black_box(z), &mut scratch))
         });
