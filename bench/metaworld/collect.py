@@ -6,7 +6,7 @@ gripper binarized to -1 open / 0.6 close); the env executes that label plus DART
 Gaussian noise of std `--noise` on xyz (clipped to [-1, 1]; the gripper is executed clean).
 An episode that reaches success is kept: its samples are the steps up to the first success
 and `--settle` steps beyond (default 0: 20 settle steps, the expert holding the goal, lowered
-closed-loop success for both heads in RESULTS' ablation); the label of sample t
+closed-loop success for both heads: bench/metaworld/README.md); the label of sample t
 is the chunk of the clean expert labels at the states actually visited t .. t+T-1 (the rollout
 continues T-1 more steps for them; a chunk cut short by the 500-step limit repeats its last
 label). Episodes that fail are dropped and

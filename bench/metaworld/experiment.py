@@ -58,7 +58,7 @@ class Config:
 
 FULL = Config(tasks=list(mw.MT10), demos=52, val_fraction=0.04, chunk=8, settle=0, execute=4,
               noise=0.2, fractions=[1.0, 0.5, 0.25, 0.1], seeds=[0, 1, 2], eval_episodes=50,
-              steps=3000, batch=32, lr=5e-4, trans_grid="24x24x12", hidden=256, blocks=2,
+              steps=6000, batch=32, lr=5e-4, trans_grid="24x24x12", hidden=256, blocks=2,
               trans_hidden=128, sigma=0.1)
 QUICK = Config(tasks=["reach-v3", "drawer-close-v3", "button-press-topdown-v3"], demos=6,
                val_fraction=0.2, chunk=8, settle=0, execute=4, noise=0.2, fractions=[1.0, 0.5],
