@@ -315,7 +315,7 @@ def main() -> None:
     cfg = override(QUICK if a.quick else FULL, a.set)
     if not a.trainer.is_file():
         raise SystemExit(f"{a.trainer}: no trainer binary; `cargo build --release -p "
-                         "actionmap-trainer` first")
+                         "actionmap-cli --bin trainer` first")
     work = a.work or ROOT / "target" / "metaworld" / ("quick" if a.quick else "full")
     out = a.out or (work if a.quick else HERE)
     if a.fresh and work.exists():

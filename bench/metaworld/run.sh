@@ -23,7 +23,7 @@ if [[ ! -x $VENV/bin/python ]] || ! cmp -s "$REQ" "$VENV/requirements.txt"; then
 fi
 "$VENV/bin/python" -m pyflakes bench/metaworld/*.py
 
-cargo build --release -q -p actionmap-trainer
+cargo build --release -q -p actionmap-cli --bin trainer
 # One BLAS/OpenMP thread per process: the experiment runs two jobs on two cores.
 export OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1
 exec "$VENV/bin/python" bench/metaworld/experiment.py "$@"

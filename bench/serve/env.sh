@@ -20,7 +20,7 @@ SERVE_PORT=""
 serve_setup() {
     mkdir -p "$work"
     echo "== building the trainer (release)" >&2
-    (cd "$root" && cargo build --release --quiet -p actionmap-trainer)
+    (cd "$root" && cargo build --release --quiet -p actionmap-cli --bin trainer)
     if [ ! -x "$py" ]; then
         echo "== creating $venv" >&2
         "${PYTHON:-python3.11}" -m venv "$venv"

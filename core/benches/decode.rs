@@ -16,7 +16,7 @@
 use std::hint::black_box;
 use std::time::Duration;
 
-use actionmap_core::{Decoder, HeadSpec, TopK};
+use actionmap_core::{Decoder, HeadSpec, SlotLogits, TopK};
 use criterion::{criterion_group, criterion_main, Criterion};
 
 #[allow(dead_code)]
@@ -50,7 +50,15 @@ fn decode_chunk(
     let mut acc = 0.0;
     for s in 0..slots {
         let (t, r, g) = case.slot(s);
-        let a = spec.decode_action(&spec.decoder, t, r, g, scratch)?;
+        let a = spec.decode_action(
+            &spec.decoder,
+            SlotLogits {
+                trans: t,
+                rot: r,
+                grip: g,
+            },
+            scratch,
+        )?;
         acc += a.as_slice().iter().sum::<f32>();
     }
     Ok(acc)

@@ -13,7 +13,7 @@ use std::error::Error;
 use std::fs;
 use std::path::{Path, PathBuf};
 
-use actionmap_core::{Decoder, TopK};
+use actionmap_core::{Decoder, SlotLogits, TopK};
 
 #[path = "../benches/common/logits.rs"]
 mod logits;
@@ -63,7 +63,15 @@ fn main() -> Result<(), Box<dyn Error>> {
         let mut decoded = Vec::with_capacity(CHUNK * 7);
         for s in 0..CHUNK {
             let (t, r, g) = case.slot(s);
-            let a = spec.decode_action(&spec.decoder, t, r, g, &mut scratch)?;
+            let a = spec.decode_action(
+                &spec.decoder,
+                SlotLogits {
+                    trans: t,
+                    rot: r,
+                    grip: g,
+                },
+                &mut scratch,
+            )?;
             decoded.extend_from_slice(a.as_slice());
         }
         write_f32(&out.join(format!("{name}.rust.f32")), &decoded)?;

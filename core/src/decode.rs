@@ -189,6 +189,19 @@ fn check_temperature(t: f32) -> Result<()> {
 }
 
 impl Decoder {
+    /// The same decoder with exponential `exp` (soft decoders only; the others have none).
+    pub fn with_exp(self, exp: Exp) -> Decoder {
+        match self {
+            Decoder::TopK { k, temperature, .. } => Decoder::TopK {
+                k,
+                temperature,
+                exp,
+            },
+            Decoder::SoftArgmax { temperature, .. } => Decoder::SoftArgmax { temperature, exp },
+            other => other,
+        }
+    }
+
     /// Checks parameters (k >= 1, finite positive temperature).
     pub fn validate(&self) -> Result<()> {
         match *self {
@@ -343,14 +356,14 @@ impl FromStr for Decoder {
         let name = parts.next().unwrap_or("");
         let mut rest: heapless::Vec<&str, 3> = heapless::Vec::new();
         for p in parts {
-            rest.push(p).map_err(|_| Error::DecoderSpec)?;
+            rest.push(p).map_err(|_| Error::DecoderText)?;
         }
         let (exp, args) = match rest.split_last() {
             Some((&"fast", args)) => (Exp::Fast, args),
             _ => (Exp::Exact, rest.as_slice()),
         };
-        let k = |s: &str| s.parse::<u16>().map_err(|_| Error::DecoderSpec);
-        let t = |s: &str| s.parse::<f32>().map_err(|_| Error::DecoderSpec);
+        let k = |s: &str| s.parse::<u16>().map_err(|_| Error::DecoderText);
+        let t = |s: &str| s.parse::<f32>().map_err(|_| Error::DecoderText);
         let d = match (name, args) {
             ("topk", [kk]) => Decoder::TopK {
                 k: k(kk)?,
@@ -372,7 +385,7 @@ impl FromStr for Decoder {
             },
             ("mean", [kk]) if exp == Exp::Exact => Decoder::Mean { k: k(kk)? },
             ("argmax", []) if exp == Exp::Exact => Decoder::Argmax,
-            _ => return Err(Error::DecoderSpec),
+            _ => return Err(Error::DecoderText),
         };
         d.validate()?;
         Ok(d)

@@ -98,10 +98,10 @@ pub enum Error {
         /// Largest k possible here.
         max: usize,
     },
-    /// A decoder spec such as `topk:10:1.0` that does not parse.
-    DecoderSpec,
-    /// An action layout such as `xyz rpy g` that does not parse or does not fit.
-    LayoutSpec,
+    /// A decoder text form such as `topk:10:1.0` that does not parse.
+    DecoderText,
+    /// An action layout text such as `xyz rpy g` that does not parse or does not fit.
+    LayoutText,
     /// A weights file that ends before the named part.
     Truncated {
         /// Bytes needed.
@@ -166,10 +166,10 @@ impl fmt::Display for Error {
                 write!(f, "invalid parameter {name} = {value}")
             }
             Error::TopKTooLarge { k, max } => write!(f, "top-k: k = {k} exceeds the maximum {max}"),
-            Error::DecoderSpec => f.write_str(
+            Error::DecoderText => f.write_str(
                 "decoder spec must be topk:K[:T], softargmax[:T], mean:K or argmax (optionally :fast)",
             ),
-            Error::LayoutSpec => f.write_str(
+            Error::LayoutText => f.write_str(
                 "action layout must list xyz once, optionally rpy and g, e.g. \"xyz rpy g\"",
             ),
             Error::Truncated { needed, available } => {

@@ -21,27 +21,17 @@
 //! ```
 
 use crate::error::{Error, Result, What};
+use crate::logits::LogitsMut;
 use crate::math;
 use crate::nn;
-use crate::spec::{HeadKind, HeadSpec, InputMode, Kind, Param, TensorSpec, MAX_TENSORS};
-
-/// Output buffers of a forward pass: `[T, bins]` row-major per branch.
-#[derive(Debug)]
-pub struct LogitsMut<'o> {
-    /// Translation logits, `T * trans_bins`.
-    pub trans: &'o mut [f32],
-    /// Rotation logits, `T * rot_bins` (empty without rotation).
-    pub rot: &'o mut [f32],
-    /// Gripper logits, `T * grip_bins` (empty without gripper).
-    pub grip: &'o mut [f32],
-}
+use crate::spec::{HeadKind, HeadSpec, InputMode, Kind, Param, TensorTable};
 
 /// A head: its spec and its parameters, borrowed.
 #[derive(Debug, Clone)]
 pub struct Head<'a> {
     spec: HeadSpec,
     params: &'a [f32],
-    tensors: heapless::Vec<TensorSpec, MAX_TENSORS>,
+    tensors: TensorTable,
 }
 
 /// A buffer of `actual` elements where exactly `expected` are needed.

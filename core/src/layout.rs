@@ -74,10 +74,10 @@ impl ActionLayout {
     /// it is what its text form parses to, so headers only hold layouts `FromStr` can produce.
     pub fn validate(&self) -> Result<()> {
         let mut text: heapless::String<16> = heapless::String::new();
-        write!(text, "{self}").map_err(|_| Error::LayoutSpec)?;
+        write!(text, "{self}").map_err(|_| Error::LayoutText)?;
         match text.parse::<ActionLayout>() {
             Ok(l) if l == *self => Ok(()),
-            _ => Err(Error::LayoutSpec),
+            _ => Err(Error::LayoutText),
         }
     }
 }
@@ -94,19 +94,19 @@ impl FromStr for ActionLayout {
                 "rpy" => &mut rot,
                 "g" => {
                     if grip.replace(dim).is_some() {
-                        return Err(Error::LayoutSpec);
+                        return Err(Error::LayoutText);
                     }
                     dim += 1;
                     continue;
                 }
-                _ => return Err(Error::LayoutSpec),
+                _ => return Err(Error::LayoutText),
             };
             if slot.replace([dim, dim + 1, dim + 2]).is_some() {
-                return Err(Error::LayoutSpec);
+                return Err(Error::LayoutText);
             }
             dim += 3;
         }
-        let trans = trans.ok_or(Error::LayoutSpec)?;
+        let trans = trans.ok_or(Error::LayoutText)?;
         Ok(ActionLayout {
             dim,
             trans,

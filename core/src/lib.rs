@@ -3,6 +3,7 @@
 #![forbid(unsafe_code)]
 #![deny(missing_docs)]
 
+pub mod aligned;
 pub mod confidence;
 pub mod decode;
 pub mod error;
@@ -11,6 +12,7 @@ pub mod grid;
 pub mod gripper;
 pub mod head;
 pub mod layout;
+pub mod logits;
 pub mod loss;
 pub mod math;
 pub mod nn;
@@ -20,14 +22,18 @@ pub mod synth;
 pub mod target;
 pub mod topk;
 
+pub use aligned::Aligned;
 pub use confidence::{Confidence, ConfidencePass};
 pub use decode::{Decoder, ABLATION};
 pub use error::{Error, Result};
 pub use grid::{Axis, FixedGrid, Grid3, Heatmap};
 pub use gripper::{Gripper, GripperMap};
-pub use head::{Head, LogitsMut};
+pub use head::Head;
 pub use layout::ActionLayout;
+pub use logits::{ChunkLogits, LogitsMut, SlotLogits};
 pub use norm::AxisNorm;
-pub use spec::{Action, HeadSpec, InputMode, SlotTarget};
+pub use spec::{
+    Action, HeadKind, HeadSpec, HeadSpecBuilder, InputMode, SlotConfidence, SlotTarget,
+};
 pub use target::Blob;
 pub use topk::TopK;

@@ -14,7 +14,7 @@ use actionmap_core::spec::HeadKind;
 use actionmap_core::topk::{argmax, TopK};
 use actionmap_core::{
     format, loss, ActionLayout, Axis, AxisNorm, Blob, Decoder, Error, Grid3, GripperMap, Head,
-    HeadSpec, InputMode, LogitsMut, ABLATION,
+    HeadSpec, InputMode, LogitsMut, SlotLogits, ABLATION,
 };
 use proptest::prelude::*;
 use proptest::sample::Index;
@@ -879,10 +879,10 @@ fn spec_strategy() -> impl Strategy<Value = HeadSpec> {
         prop::option::of((1usize..=2, 1usize..=3, 1usize..=2)),
         0u8..=2,
         (
-            1u16..=3,
+            1usize..=3,
             prop_oneof![Just(InputMode::PerSlot), Just(InputMode::PerObservation)],
         ),
-        (1u32..=4, 1u32..=4, 0u8..=2, 1u32..=3, 1u32..=3),
+        (1usize..=4, 1usize..=4, 0usize..=2, 1usize..=3, 1usize..=3),
     )
         .prop_map(
             |(t, r, grip, (chunk, input), (in_dim, hidden, blocks, th, rh))| {
@@ -892,35 +892,30 @@ fn spec_strategy() -> impl Strategy<Value = HeadSpec> {
                     (false, true) => ActionLayout::XYZ_G,
                     (false, false) => "xyz".parse().unwrap(),
                 };
-                HeadSpec {
-                    kind: HeadKind::Heatmap,
-                    layout,
-                    norm: (0..layout.dim())
-                        .map(|i| AxisNorm::new(-1.0 - i as f32 * 0.1, 1.0 + i as f32).unwrap())
-                        .collect(),
-                    trans_grid: Grid3::cube(Axis::padded(0.2, 1).unwrap(), [t.0, t.1, t.2])
-                        .unwrap(),
-                    rot_grid: r.map(|r| {
+                let builder = HeadSpec::builder(HeadKind::Heatmap, layout)
+                    .norm(
+                        (0..layout.dim())
+                            .map(|i| AxisNorm::new(-1.0 - i as f32 * 0.1, 1.0 + i as f32).unwrap()),
+                    )
+                    .trans_shape([t.0, t.1, t.2])
+                    .sigma_rot(0.2)
+                    .grip_bins(grip)
+                    .chunk(chunk)
+                    .input(input)
+                    .input_dim(in_dim)
+                    .widths(hidden, blocks, th, rh);
+                match r {
+                    Some(r) => builder.rot_grid(
                         Grid3::cube(
                             Axis::new(-1.0, 1.0, 1).unwrap().periodic(true),
                             [r.0, r.1, r.2],
                         )
-                        .unwrap()
-                    }),
-                    sigma_trans: 0.1,
-                    sigma_rot: 0.2,
-                    pad: 0.2,
-                    gripper: GripperMap::default(),
-                    grip_bins: grip,
-                    decoder: Decoder::default(),
-                    chunk,
-                    input,
-                    in_dim,
-                    hidden,
-                    blocks,
-                    trans_hidden: th,
-                    rot_hidden: rh,
+                        .unwrap(),
+                    ),
+                    None => builder,
                 }
+                .build()
+                .unwrap()
             },
         )
 }
@@ -1156,7 +1151,7 @@ proptest! {
         for t in 0..s.chunk() {
             let (tz, rz, gz) = (&o.t[t * nt..(t + 1) * nt], &o.r[t * nr..(t + 1) * nr], &o.g[t * ng..(t + 1) * ng]);
             for d in ABLATION {
-                match s.decode_action(&d, tz, rz, gz, &mut scratch) {
+                match s.decode_action(&d, SlotLogits { trans: tz, rot: rz, grip: gz }, &mut scratch) {
                     Ok(a) => {
                         prop_assert!(a.as_slice().iter().all(|v| v.is_finite()), "{d}: {:?}", a.as_slice());
                         prop_assert!(first_non_finite(tz).is_none() && first_non_finite(rz).is_none() && first_non_finite(gz).is_none());

@@ -1,7 +1,8 @@
 //! Top-k selection over many chunks against a stable sort, and its non-finite checks.
 #![allow(clippy::unwrap_used, clippy::indexing_slicing)]
 
-use actionmap_core::TopK;
+use actionmap_core::topk::{argmax, TopK};
+use actionmap_core::Error;
 
 /// The first `k` indices of a stable descending sort.
 fn reference(z: &[f32], k: usize) -> Vec<u32> {
@@ -76,4 +77,70 @@ fn selection_rejects_any_non_finite_logit() {
     // Finite logits whose sum overflows are fine.
     let z = std::vec![3.0e38f32; 5_000];
     assert_eq!(top.select_sorted(&z, 2).unwrap()[1].index, 1);
+}
+
+#[test]
+fn topk_select_hand_cases() {
+    let z = [0.5f32, 3.0, -1.0, 3.0, 2.0];
+    let mut top = TopK::<4, 16>::new();
+    let idx: Vec<u32> = top
+        .select_sorted(&z, 3)
+        .unwrap()
+        .iter()
+        .map(|c| c.index)
+        .collect();
+    assert_eq!(idx, [1, 3, 4]);
+    assert_eq!(top.selected().len(), 3);
+    let mut unsorted: Vec<u32> = top.select(&z, 4).unwrap().iter().map(|c| c.index).collect();
+    unsorted.sort_unstable();
+    assert_eq!(unsorted, [0, 1, 3, 4]);
+    assert_eq!(
+        top.select(&z, 0).map(|_| ()),
+        Err(Error::InvalidParameter {
+            name: "k",
+            value: 0.0
+        })
+    );
+    assert_eq!(
+        top.select(&z, 5).map(|_| ()),
+        Err(Error::TopKTooLarge { k: 5, max: 4 })
+    );
+    assert_eq!(
+        top.select(&z[..2], 3).map(|_| ()),
+        Err(Error::TopKTooLarge { k: 3, max: 2 })
+    );
+    assert_eq!(
+        Error::TopKTooLarge { k: 5, max: 4 }.to_string(),
+        "top-k: k = 5 exceeds the maximum 4"
+    );
+    assert!(matches!(
+        top.select(&[1.0, f32::NAN], 1),
+        Err(Error::NonFinite { index: 1, .. })
+    ));
+    // Ties across chunks of 256: 1000 zeros (four chunks) with a 1 at 700 (the third) ->
+    // [700, 0, 1, 2]: the zeros of the first chunk beat the equal ones of the third.
+    let mut z = vec![0.0f32; 1000];
+    z[700] = 1.0;
+    let idx: Vec<u32> = top
+        .select_sorted(&z, 4)
+        .unwrap()
+        .iter()
+        .map(|c| c.index)
+        .collect();
+    assert_eq!(idx, [700, 0, 1, 2]);
+    // Ascending ramp of 600 (chunks 0..256, 256..512, 512..600): the last four, best first.
+    let z: Vec<f32> = (0..600).map(|i| i as f32).collect();
+    let idx: Vec<u32> = top
+        .select_sorted(&z, 4)
+        .unwrap()
+        .iter()
+        .map(|c| c.index)
+        .collect();
+    assert_eq!(idx, [599, 598, 597, 596]);
+    assert_eq!(argmax(&z), Ok(599));
+    assert!(argmax(&[]).is_err());
+    assert!(matches!(
+        argmax(&[0.0, f32::INFINITY]),
+        Err(Error::NonFinite { index: 1, .. })
+    ));
 }

@@ -6,6 +6,6 @@
 pub mod alloc_count;
 pub mod plant;
 pub mod plot;
-pub mod policy;
 pub mod report;
 pub mod sim;
+pub mod sim_policy;

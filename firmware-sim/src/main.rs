@@ -10,14 +10,13 @@ use std::time::Duration;
 
 use actionmap_controller::Config;
 use actionmap_core::{synth, Head};
-use actionmap_trainer::data::Dataset;
-use actionmap_trainer::synthetic::Synthetic;
-use actionmap_trainer::train::read_weights;
+use actionmap_host::synthetic::Synthetic;
+use actionmap_host::{weights, Dataset};
 use clap::Parser;
 use firmware_sim::alloc_count::Counting;
-use firmware_sim::policy::{synthetic_spec, Input, Policy, Source};
 use firmware_sim::report::Report;
 use firmware_sim::sim::{self, Clock, Faults, Setup};
+use firmware_sim::sim_policy::{synthetic_spec, Input, SimPolicy, Source};
 
 #[global_allocator]
 static ALLOCATOR: Counting = Counting;
@@ -96,9 +95,9 @@ enum SimError {
         source: std::io::Error,
     },
     #[error(transparent)]
-    Train(#[from] actionmap_trainer::train::TrainError),
+    Weights(#[from] actionmap_host::WeightsError),
     #[error(transparent)]
-    Data(#[from] actionmap_trainer::data::DataError),
+    Data(#[from] actionmap_host::DataError),
     #[error("head: {0}")]
     Core(#[from] actionmap_core::Error),
     #[error("controller: {0}")]
@@ -123,7 +122,7 @@ fn default_features() -> Result<PathBuf, SimError> {
         if let Some(dir) = path.parent() {
             std::fs::create_dir_all(dir).map_err(io(&path))?;
         }
-        Synthetic::default().write(&path).map_err(io(&path))?;
+        Synthetic::default().write(&path)?;
     }
     Ok(path)
 }
@@ -160,7 +159,7 @@ fn run(a: &Args) -> Result<(), SimError> {
     let source;
     let spec;
     if let Some(path) = &a.head {
-        model = read_weights(path)?;
+        model = weights::read(path)?;
         let h = Head::new(model.spec.clone(), &model.params)?;
         let fpath = match &a.features {
             Some(p) => p.clone(),
@@ -224,7 +223,7 @@ fn run(a: &Args) -> Result<(), SimError> {
         faults,
         config,
     };
-    let policy = Policy::new(source, spec.clone());
+    let policy = SimPolicy::new(source, spec.clone());
     let rec = sim::run(&setup, policy, head)?;
     let run_info = serde_json::json!({
         "seconds": a.seconds,

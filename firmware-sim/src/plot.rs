@@ -1,9 +1,9 @@
 //! The PNG figures: the trajectory (setpoint and plant per axis, gripper) and the latency
-//! histograms, drawn with the trainer's canvas (bitmap text, atomic PNG writes).
+//! histograms, drawn with the host crate's canvas (bitmap text, atomic PNG writes).
 
 use std::path::Path;
 
-use actionmap_trainer::plot::canvas::{render, text, Align, Area, DrawResult};
+use actionmap_host::canvas::{render, text, Align, Area, DrawResult};
 use plotters::prelude::*;
 
 use crate::report::{Bucket, Report};

@@ -18,7 +18,7 @@ use heapless::spsc::{Consumer, Producer, Queue};
 
 use crate::alloc_count::{allocations, thread_allocations};
 use crate::plant::Plant;
-use crate::policy::{Input, Policy};
+use crate::sim_policy::{Input, SimPolicy};
 
 /// Frame buffers in the pool.
 const POOL: usize = 3;
@@ -233,7 +233,7 @@ impl<'f> Sender<'_, 'f> {
     /// free buffer) makes none, and the controller's watchdog deals with it.
     fn make(
         &mut self,
-        policy: &mut Policy<'_>,
+        policy: &mut SimPolicy<'_>,
         input: Input,
         tick: u64,
         pose: &[f32; AXES],
@@ -306,7 +306,7 @@ fn ns(d: Duration) -> u32 {
 /// Runs the loop. `head` is given for features input (the controller runs its forward pass).
 pub fn run(
     setup: &Setup,
-    mut policy: Policy<'_>,
+    mut policy: SimPolicy<'_>,
     head: Option<Head<'_>>,
 ) -> Result<Record, actionmap_controller::Error> {
     let spec = policy.spec().clone();

@@ -6,8 +6,8 @@ use std::process::Command;
 use actionmap_controller::Config;
 use actionmap_core::synth;
 use firmware_sim::alloc_count::Counting;
-use firmware_sim::policy::{synthetic_spec, Input, Policy, Source};
 use firmware_sim::sim::{self, Clock, Faults, Record, Setup};
+use firmware_sim::sim_policy::{synthetic_spec, Input, SimPolicy, Source};
 
 #[global_allocator]
 static ALLOCATOR: Counting = Counting;
@@ -18,7 +18,7 @@ fn run(clock: Clock, input: Input, seed: u64, faults: Faults) -> Record {
         rng: synth::Rng::new(seed),
         goal_ticks: 1000,
     };
-    let policy = Policy::new(source, spec);
+    let policy = SimPolicy::new(source, spec);
     let setup = Setup {
         ticks: 3000,
         policy_hz: 10.0,

@@ -119,15 +119,10 @@ pub enum RequestError {
 /// Why the server could not start or keep running.
 #[derive(Debug, thiserror::Error)]
 pub enum ServeError {
-    /// The weights file could not be read.
-    #[error("{path}: {source}")]
-    Read {
-        /// The weights file.
-        path: PathBuf,
-        /// The I/O error.
-        source: io::Error,
-    },
-    /// The weights file is not a valid head, or the decoder does not fit it.
+    /// The weights file could not be read or is not a weights file.
+    #[error(transparent)]
+    Weights(#[from] actionmap_host::WeightsError),
+    /// The head does not run, or the decoder does not fit it.
     #[error("{path}: {source}")]
     Head {
         /// The weights file.

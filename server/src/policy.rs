@@ -1,14 +1,17 @@
 //! The policy: a head and a decoder, from features to an action chunk in robot units.
 //!
-//! Every number comes from the core: [`Head::forward`] / [`Head::forward_regression`], then
-//! [`HeadSpec::decode_action`] / [`HeadSpec::decode_regression`] per slot and
-//! [`Decoder::confidence`] per heatmap. Nothing here re-implements the math.
+//! Every number comes from the core: [`Head::forward`] / [`Head::forward_regression`], then per
+//! slot of the [`ChunkLogits`] [`HeadSpec::decode_action`] and [`HeadSpec::slot_confidence`] (or
+//! [`HeadSpec::decode_regression`]). Nothing here re-implements the math; the weights file is
+//! read by `actionmap-host`.
 
 use std::fmt;
 use std::path::Path;
 
 use actionmap_core::spec::HeadKind;
-use actionmap_core::{Confidence, Decoder, Head, HeadSpec, InputMode, LogitsMut, TopK};
+use actionmap_core::{
+    ChunkLogits, Confidence, Decoder, Head, HeadSpec, InputMode, LogitsMut, TopK,
+};
 
 use crate::error::ServeError;
 
@@ -79,22 +82,11 @@ impl Policy {
 
     /// Reads the weights file at `path` (see `actionmap_core::format`).
     pub fn load(path: &Path, decoder: Option<Decoder>) -> Result<Policy, ServeError> {
-        let bytes = std::fs::read(path).map_err(|source| ServeError::Read {
+        let w = actionmap_host::weights::read(path)?;
+        Policy::new(w.spec, w.params, decoder).map_err(|source| ServeError::Head {
             path: path.to_path_buf(),
             source,
-        })?;
-        // The core borrows the payload as f32, so it needs 4-byte alignment: copy into words.
-        let mut words = vec![0u32; bytes.len().div_ceil(4)];
-        let aligned = bytemuck::cast_slice_mut::<u32, u8>(&mut words)
-            .get_mut(..bytes.len())
-            .unwrap_or(&mut []);
-        aligned.copy_from_slice(&bytes);
-        let head_err = |source| ServeError::Head {
-            path: path.to_path_buf(),
-            source,
-        };
-        let file = actionmap_core::format::parse(aligned).map_err(head_err)?;
-        Policy::new(file.spec, file.params.to_vec(), decoder).map_err(head_err)
+        })
     }
 
     /// The head's spec.
@@ -169,21 +161,12 @@ impl Policy {
                     grip: out.as_mut_slice(),
                 };
                 head.forward(features, forward, logits)?;
-                let (nt, nr, ng) = (s.trans_bins(), s.rot_bins(), s.grip_bins());
-                for k in 0..t {
-                    let lt = trans.get(k * nt..(k + 1) * nt).unwrap_or(&[]);
-                    let lr = rot.get(k * nr..(k + 1) * nr).unwrap_or(&[]);
-                    let lg = out.get(k * ng..(k + 1) * ng).unwrap_or(&[]);
-                    let action = s.decode_action(&self.decoder, lt, lr, lg, top)?;
+                for slot in ChunkLogits::new(s, trans, rot, out)?.iter() {
+                    let action = s.decode_action(&self.decoder, slot, top)?;
                     inference.actions.extend_from_slice(action.as_slice());
-                    inference
-                        .translation
-                        .push(self.decoder.confidence(&s.trans_grid, lt, top)?);
-                    if let Some(grid) = &s.rot_grid {
-                        inference
-                            .rotation
-                            .push(self.decoder.confidence(grid, lr, top)?);
-                    }
+                    let c = s.slot_confidence(&self.decoder, slot, top)?;
+                    inference.translation.push(c.trans);
+                    inference.rotation.extend(c.rot);
                     inference.p_close.extend(action.gripper.map(|g| g.p_close));
                 }
             }

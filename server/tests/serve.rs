@@ -14,6 +14,7 @@ use std::time::Duration;
 
 use actionmap_core::spec::HeadKind;
 use actionmap_core::Decoder;
+use actionmap_host::WeightsError;
 use actionmap_server::{Config, Policy, ServeError};
 use common::*;
 use futures_util::SinkExt;
@@ -418,7 +419,10 @@ fn policies_load_from_weights_files_and_refuse_bad_ones() {
 
     std::fs::write(&path, &bytes[..bytes.len() - 8]).unwrap();
     let err = Policy::load(&path, None).unwrap_err();
-    assert!(matches!(err, ServeError::Head { .. }), "{err}");
+    assert!(
+        matches!(err, ServeError::Weights(WeightsError::Format { .. })),
+        "{err}"
+    );
     assert!(err.to_string().contains("head.amap"), "{err}");
     // A k past the top-k capacity fails at start-up, on a grid with more bins than that.
     let mut wide = s.clone();
@@ -436,5 +440,8 @@ fn policies_load_from_weights_files_and_refuse_bad_ones() {
     assert!(err.to_string().contains("top-k: k = 2000 exceeds"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
     let missing = Policy::load(&dir.join("nope.amap"), None).unwrap_err();
-    assert!(matches!(missing, ServeError::Read { .. }), "{missing}");
+    assert!(
+        matches!(missing, ServeError::Weights(WeightsError::Io { .. })),
+        "{missing}"
+    );
 }

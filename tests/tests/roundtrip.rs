@@ -9,58 +9,52 @@
 //! decoded action round trips.
 
 use actionmap_core::{
-    format, loss, ActionLayout, Axis, AxisNorm, Decoder, Error, Grid3, GripperMap, Head, HeadSpec,
-    InputMode, LogitsMut, TopK, ABLATION,
+    format, loss, ActionLayout, Axis, AxisNorm, Decoder, Error, Grid3, Head, HeadKind, HeadSpec,
+    InputMode, LogitsMut, SlotLogits, TopK, ABLATION,
 };
 use proptest::prelude::*;
 
 /// A 7-D head with a small LIBERO-like layout: trans padded(0.2) 9x9x5, rot periodic 7^3.
 fn spec7(input: InputMode) -> HeadSpec {
-    HeadSpec {
-        kind: actionmap_core::spec::HeadKind::Heatmap,
-        layout: ActionLayout::XYZ_RPY_G,
-        norm: [
-            (-0.9, 0.9),
-            (-0.8, 1.0),
-            (-1.0, 0.7),
-            (-0.1, 0.1),
-            (-0.2, 0.15),
-            (-0.3, 0.3),
-            (-1.0, 1.0),
-        ]
-        .into_iter()
-        .map(|(a, b)| AxisNorm::new(a, b).unwrap())
-        .collect(),
-        trans_grid: Grid3::cube(Axis::padded(0.2, 1).unwrap(), [9, 9, 5]).unwrap(),
-        rot_grid: Some(
-            Grid3::cube(Axis::new(-1.0, 1.0, 1).unwrap().periodic(true), [7, 7, 7]).unwrap(),
-        ),
-        sigma_trans: 0.1,
-        sigma_rot: 0.2,
-        pad: 0.2,
-        gripper: GripperMap::default(),
-        grip_bins: 1,
-        decoder: "topk:10:1.0".parse().unwrap(),
-        chunk: 3,
-        input,
-        in_dim: 12,
-        hidden: 16,
-        blocks: 2,
-        trans_hidden: 8,
-        rot_hidden: 6,
-    }
+    HeadSpec::builder(HeadKind::Heatmap, ActionLayout::XYZ_RPY_G)
+        .norm(
+            [
+                (-0.9, 0.9),
+                (-0.8, 1.0),
+                (-1.0, 0.7),
+                (-0.1, 0.1),
+                (-0.2, 0.15),
+                (-0.3, 0.3),
+                (-1.0, 1.0),
+            ]
+            .into_iter()
+            .map(|(a, b)| AxisNorm::new(a, b).unwrap()),
+        )
+        .trans_shape([9, 9, 5])
+        .rot_grid(Grid3::cube(Axis::new(-1.0, 1.0, 1).unwrap().periodic(true), [7, 7, 7]).unwrap())
+        .sigma_rot(0.2)
+        .chunk(3)
+        .input(input)
+        .input_dim(12)
+        .widths(16, 2, 8, 6)
+        .build()
+        .unwrap()
 }
 
 /// MetaWorld's 4-D `xyz g` head with two gripper bins.
 fn spec4() -> HeadSpec {
-    let mut s = HeadSpec::example().unwrap();
-    s.grip_bins = 2;
-    s.norm = [(-1.0, 1.0), (-0.5, 0.5), (0.0, 1.0), (-1.0, 1.0)]
-        .into_iter()
-        .map(|(a, b)| AxisNorm::new(a, b).unwrap())
-        .collect();
-    s.decoder = "mean:10".parse().unwrap();
-    s
+    HeadSpec::example()
+        .unwrap()
+        .into_builder()
+        .grip_bins(2)
+        .norm(
+            [(-1.0, 1.0), (-0.5, 0.5), (0.0, 1.0), (-1.0, 1.0)]
+                .into_iter()
+                .map(|(a, b)| AxisNorm::new(a, b).unwrap()),
+        )
+        .decoder("mean:10".parse().unwrap())
+        .build()
+        .unwrap()
 }
 
 /// Deterministic pseudo-random parameters in [-0.5, 0.5) (SplitMix64).
@@ -178,7 +172,17 @@ fn end_to_end(spec: &HeadSpec, seed: u64) {
         );
         let mut seen = Vec::new();
         for d in ABLATION {
-            let a = spec.decode_action(&d, tz, rz, gz, &mut scratch).unwrap();
+            let a = spec
+                .decode_action(
+                    &d,
+                    SlotLogits {
+                        trans: tz,
+                        rot: rz,
+                        grip: gz,
+                    },
+                    &mut scratch,
+                )
+                .unwrap();
             let v = a.as_slice();
             assert_eq!(v.len(), spec.layout.dim());
             assert!(v.iter().all(|x| x.is_finite()), "{d}: {v:?}");
@@ -213,7 +217,15 @@ fn end_to_end(spec: &HeadSpec, seed: u64) {
         }
         // The head's own decoder is one of the ablation's.
         let own = spec
-            .decode_action(&spec.decoder, tz, rz, gz, &mut scratch)
+            .decode_action(
+                &spec.decoder,
+                SlotLogits {
+                    trans: tz,
+                    rot: rz,
+                    grip: gz,
+                },
+                &mut scratch,
+            )
             .unwrap();
         assert!(seen.iter().any(|v| v[..] == *own.as_slice()));
         // The decoders disagree somewhere (they are not all the same function).
@@ -293,10 +305,18 @@ fn decode_own_target(spec: &HeadSpec, action: &[f32], d: &Decoder) -> Vec<f32> {
         t.trans.entropy()
     );
     let mut scratch: TopK = TopK::new();
-    spec.decode_action(d, &tz, &rz, &grip, &mut scratch)
-        .unwrap()
-        .as_slice()
-        .to_vec()
+    spec.decode_action(
+        d,
+        SlotLogits {
+            trans: &tz,
+            rot: &rz,
+            grip: &grip,
+        },
+        &mut scratch,
+    )
+    .unwrap()
+    .as_slice()
+    .to_vec()
 }
 
 proptest! {

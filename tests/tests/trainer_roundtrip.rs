@@ -4,53 +4,21 @@
     clippy::indexing_slicing,
     clippy::panic
 )]
-//! A head trained by `actionmap-trainer`, written with `write_weights`, loads in
+//! A head trained by `actionmap-trainer`, written as a weights file, loads in
 //! `actionmap-core` and its own forward pass and decoders give the trainer's actions.
 
-use std::path::{Path, PathBuf};
-
 use actionmap_core::spec::HeadKind;
-use actionmap_core::{Head, InputMode, LogitsMut, TopK, ABLATION};
-use actionmap_trainer::data::Dataset;
+use actionmap_core::{Head, InputMode, TopK, ABLATION};
+use actionmap_host::synthetic::Synthetic;
+use actionmap_host::{AlignedBytes, Dataset};
 use actionmap_trainer::eval::predict;
-use actionmap_trainer::synthetic::Synthetic;
-use actionmap_trainer::train::{fit, read_weights, write_weights, FitConfig};
+use actionmap_trainer::model::Model;
+use actionmap_trainer::{fit, FitConfig};
 use safetensors::tensor::{Dtype, TensorView};
+use tempfile::TempDir;
 
-struct Dir(PathBuf);
-
-impl Dir {
-    fn new(name: &str) -> Dir {
-        let nanos = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.subsec_nanos());
-        let d = std::env::temp_dir().join(format!(
-            "actionmap-roundtrip-{name}-{}-{nanos}",
-            std::process::id()
-        ));
-        std::fs::create_dir_all(&d).unwrap();
-        Dir(d)
-    }
-}
-
-impl Drop for Dir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-/// The file's bytes in a 4-byte-aligned buffer (the core borrows the payload as `&[f32]`).
-fn read_aligned(path: &Path) -> Vec<u32> {
-    let bytes = std::fs::read(path).unwrap();
-    assert_eq!(bytes.len() % 4, 0);
-    bytes
-        .chunks_exact(4)
-        .map(|b| u32::from_ne_bytes([b[0], b[1], b[2], b[3]]))
-        .collect()
-}
-
-fn dataset(dir: &Dir) -> Dataset {
-    let path = dir.0.join("reach.safetensors");
+fn dataset(dir: &TempDir) -> Dataset {
+    let path = dir.path().join("reach.safetensors");
     Synthetic {
         episodes: 8,
         steps: 6,
@@ -66,7 +34,7 @@ fn dataset(dir: &Dir) -> Dataset {
 
 /// A per-slot `xyz rpy g` set made from the reaching set: each slot's feature is the
 /// observation's plus a slot-dependent offset, and the rotation follows the translation.
-fn dataset7(dir: &Dir) -> Dataset {
+fn dataset7(dir: &TempDir) -> Dataset {
     let syn = Synthetic {
         episodes: 8,
         steps: 6,
@@ -111,13 +79,13 @@ fn dataset7(dir: &Dir) -> Dataset {
             TensorView::new(Dtype::F32, vec![n, t, 7], &ab).unwrap(),
         ),
     ];
-    let path = dir.0.join("reach7.safetensors");
+    let path = dir.path().join("reach7.safetensors");
     std::fs::write(&path, safetensors::serialize(tensors, None).unwrap()).unwrap();
     Dataset::open(&path).unwrap()
 }
 
 fn roundtrip(kind: HeadKind, per_slot: bool) {
-    let dir = Dir::new(&format!("{kind:?}-{per_slot}"));
+    let dir = tempfile::tempdir().unwrap();
     let ds = if per_slot {
         dataset7(&dir)
     } else {
@@ -141,23 +109,22 @@ fn roundtrip(kind: HeadKind, per_slot: bool) {
         ..FitConfig::default()
     };
     let fitted = fit(&ds, &cfg).unwrap();
-    let path = dir.0.join("head.amap");
-    write_weights(&fitted.model, &path).unwrap();
+    let path = dir.path().join("head.amap");
+    fitted.model.write(&path).unwrap();
 
-    let words = read_aligned(&path);
-    let bytes: &[u8] = bytemuck::cast_slice(&words);
-    let head = Head::from_bytes(bytes).unwrap();
+    let bytes = AlignedBytes::read(&path).unwrap();
+    let head = Head::from_bytes(&bytes).unwrap();
     assert_eq!(head.spec(), &fitted.model.spec);
     assert_eq!(head.params(), &fitted.model.params[..]);
-    assert_eq!(read_weights(&path).unwrap().params, fitted.model.params);
+    assert_eq!(Model::read(&path).unwrap().params, fitted.model.params);
 
     let s = head.spec().clone();
     assert_eq!(s.rot_grid.is_some(), per_slot);
     assert_eq!(s.input == InputMode::PerSlot, per_slot);
     let (t, dim) = (s.chunk(), s.layout.dim());
     let idx: Vec<usize> = (0..ds.n).collect();
-    let mut scratch = vec![0.0; s.scratch_len()];
-    let mut top = TopK::<1024, 4096>::new();
+    let _scratch = vec![0.0; s.scratch_len()];
+    let _top = TopK::<1024, 4096>::new();
     let mut features = vec![0.0; ds.feature_row_len()];
     let decoders = match kind {
         HeadKind::Heatmap => ABLATION.to_vec(),
@@ -169,46 +136,7 @@ fn roundtrip(kind: HeadKind, per_slot: bool) {
         let mut worst = 0.0f32;
         for &i in &idx {
             ds.features_of(i, &mut features);
-            let got: Vec<f32> = match kind {
-                HeadKind::Heatmap => {
-                    let (nt, nr, ng) = (s.trans_bins(), s.rot_bins(), s.grip_bins());
-                    let mut lt = vec![0.0; t * nt];
-                    let mut lr = vec![0.0; t * nr];
-                    let mut lg = vec![0.0; t * ng];
-                    head.forward(
-                        &features,
-                        &mut scratch,
-                        LogitsMut {
-                            trans: &mut lt,
-                            rot: &mut lr,
-                            grip: &mut lg,
-                        },
-                    )
-                    .unwrap();
-                    (0..t)
-                        .flat_map(|k| {
-                            s.decode_action(
-                                d,
-                                &lt[k * nt..][..nt],
-                                &lr[k * nr..][..nr],
-                                &lg[k * ng..][..ng],
-                                &mut top,
-                            )
-                            .unwrap()
-                            .as_slice()
-                            .to_vec()
-                        })
-                        .collect()
-                }
-                HeadKind::Regression => {
-                    let mut out = vec![0.0; t * dim];
-                    head.forward_regression(&features, &mut scratch, &mut out)
-                        .unwrap();
-                    out.chunks_exact(dim)
-                        .flat_map(|o| s.decode_regression(o).unwrap().as_slice().to_vec())
-                        .collect()
-                }
-            };
+            let got = actionmap_host::reference::actions(&head, &features, d).unwrap();
             let w = &want[i * t * dim..][..t * dim];
             for (a, b) in got.iter().zip(w) {
                 worst = worst.max((a - b).abs());

@@ -9,9 +9,7 @@ use std::time::Instant;
 use actionmap_core::grid::preset;
 use actionmap_core::spec::HeadKind;
 use actionmap_core::synth::Rng;
-use actionmap_core::{
-    ActionLayout, Axis, AxisNorm, Decoder, Grid3, GripperMap, HeadSpec, InputMode,
-};
+use actionmap_core::{ActionLayout, HeadSpec};
 use actionmap_trainer::gemm::{gemm, M};
 use actionmap_trainer::model::{Batch, Cache, Model};
 use actionmap_trainer::optim::AdamW;
@@ -57,26 +55,14 @@ fn main() {
     };
     let p = preset::LIBERO_OFT;
     let t = 8;
-    let spec = HeadSpec {
-        kind: HeadKind::Heatmap,
-        layout: ActionLayout::XYZ_RPY_G,
-        norm: core::iter::repeat_n(AxisNorm::IDENTITY, 7).collect(),
-        trans_grid: Grid3::cube(Axis::padded(0.2, 1).unwrap(), p.trans).unwrap(),
-        rot_grid: Some(Grid3::cube(Axis::padded(0.0, 1).unwrap(), p.rot).unwrap()),
-        sigma_trans: 0.1,
-        sigma_rot: 0.1,
-        pad: 0.2,
-        gripper: GripperMap::default(),
-        grip_bins: 1,
-        decoder: Decoder::default(),
-        chunk: t as u16,
-        input: InputMode::PerSlot,
-        in_dim: h as u32,
-        hidden: hidden as u32,
-        blocks: 2,
-        trans_hidden: th as u32,
-        rot_hidden: rh as u32,
-    };
+    let spec = HeadSpec::builder(HeadKind::Heatmap, ActionLayout::XYZ_RPY_G)
+        .trans_shape(p.trans)
+        .rot_shape(p.rot)
+        .chunk(t)
+        .input_dim(h)
+        .widths(hidden, 2, th, rh)
+        .build()
+        .unwrap();
     let rows = batch * t;
     let mut rng = Rng::new(2);
     let features: Vec<f32> = (0..rows * h).map(|_| rng.normal()).collect();

@@ -12,9 +12,10 @@ use actionmap_core::HeadSpec;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use serde::{Deserialize, Serialize};
 
+use crate::error::TrainError;
 use crate::model::Model;
 use crate::optim::AdamW;
-use crate::train::{CurvePoint, TrainError};
+use crate::train::CurvePoint;
 
 /// The resumable state of a fit.
 pub struct State {
@@ -83,7 +84,7 @@ pub fn save(state: &State, path: &Path) -> Result<(), TrainError> {
     ];
     let meta: HashMap<String, String> = [("actionmap_checkpoint".to_string(), json)].into();
     let bytes = safetensors::serialize(tensors, Some(meta)).map_err(|e| bad(path, e))?;
-    crate::io::write_atomic(path, &bytes).map_err(|source| TrainError::Io {
+    actionmap_host::atomic::write_atomic(path, &bytes).map_err(|source| TrainError::Io {
         path: path.to_path_buf(),
         source,
     })

@@ -3,12 +3,13 @@
 
 use actionmap_core::spec::HeadKind;
 use actionmap_core::{Decoder, TopK, ABLATION};
+use actionmap_host::{tensors, Dataset};
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::data::Dataset;
+use crate::batch::gather;
+use crate::error::TrainError;
 use crate::model::{Cache, Model};
-use crate::train::{gather, TrainError};
 
 /// One decoder's errors.
 #[derive(Debug, Clone, Serialize)]
@@ -107,58 +108,15 @@ pub fn decode_file(
             path.display()
         )));
     }
-    let bytes = std::fs::read(path).map_err(|source| TrainError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    let bad = |msg: String| TrainError::Config(format!("{}: {msg}", path.display()));
-    let st = safetensors::SafeTensors::deserialize(&bytes)
-        .map_err(|e| bad(format!("not a valid safetensors file: {e}")))?;
-    let read = |name: &str, bins: usize, rows: Option<usize>| -> Result<Vec<f32>, TrainError> {
-        let t = st
-            .tensor(name)
-            .map_err(|_| bad(format!("missing tensor `{name}` [N, {bins}]")))?;
-        if t.dtype() != safetensors::tensor::Dtype::F32 {
-            return Err(bad(format!(
-                "tensor `{name}` has dtype {:?}, expected F32",
-                t.dtype()
-            )));
+    let (rows, lt) = tensors::read_matrix(path, "translation", s.trans_bins(), None)?;
+    let read = |name, bins| -> Result<Vec<f32>, TrainError> {
+        if bins == 0 {
+            return Ok(Vec::new());
         }
-        match t.shape() {
-            [n, b] if *b == bins && rows.is_none_or(|r| r == *n) => {}
-            shape => {
-                return Err(bad(format!(
-                    "tensor `{name}` has shape {shape:?}, expected [{}, {bins}] for this head",
-                    rows.map_or("N".to_string(), |r| r.to_string())
-                )))
-            }
-        }
-        let v: Vec<f32> = t
-            .data()
-            .chunks_exact(4)
-            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-            .collect();
-        if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-            return Err(bad(format!(
-                "tensor `{name}` has a non-finite value at [{}, {}]",
-                i / bins,
-                i % bins
-            )));
-        }
-        Ok(v)
+        Ok(tensors::read_matrix(path, name, bins, Some(rows))?.1)
     };
-    let lt = read("translation", s.trans_bins(), None)?;
-    let rows = lt.len() / s.trans_bins();
-    let lr = if s.rot_bins() > 0 {
-        read("rotation", s.rot_bins(), Some(rows))?
-    } else {
-        Vec::new()
-    };
-    let lg = if s.grip_bins() > 0 {
-        read("gripper", s.grip_bins(), Some(rows))?
-    } else {
-        Vec::new()
-    };
+    let lr = read("rotation", s.rot_bins())?;
+    let lg = read("gripper", s.grip_bins())?;
     let cache = Cache::from_logits(lt, lr, lg);
     Ok((decode_rows(model, &cache, rows, decoder)?, rows))
 }
@@ -172,26 +130,22 @@ pub fn decode_rows(
 ) -> Result<Vec<f32>, TrainError> {
     let s = &model.spec;
     let dim = s.layout.dim();
-    let (nt, nr, ng) = (s.trans_bins(), s.rot_bins(), s.grip_bins());
-    let per_row: Vec<Result<Vec<f32>, actionmap_core::Error>> = (0..rows)
-        .into_par_iter()
-        .map_init(
-            || Box::new(TopK::<1024, 4096>::new()),
-            |top, r| {
-                let a = match s.kind {
-                    HeadKind::Heatmap => s.decode_action(
-                        decoder,
-                        &cache.lt[r * nt..][..nt],
-                        &cache.lr[r * nr..][..nr],
-                        &cache.lg[r * ng..][..ng],
-                        top,
-                    )?,
-                    HeadKind::Regression => s.decode_regression(&cache.lg[r * dim..][..dim])?,
-                };
-                Ok(a.as_slice().to_vec())
-            },
-        )
-        .collect();
+    let per_row: Vec<Result<Vec<f32>, actionmap_core::Error>> = match s.kind {
+        HeadKind::Heatmap => {
+            let slots: Vec<_> = cache.logits(s, rows)?.iter().collect();
+            slots
+                .into_par_iter()
+                .map_init(
+                    || Box::new(TopK::<1024, 4096>::new()),
+                    |top, slot| Ok(s.decode_action(decoder, slot, top)?.as_slice().to_vec()),
+                )
+                .collect()
+        }
+        HeadKind::Regression => cache.lg[..rows * dim]
+            .par_chunks(dim)
+            .map(|row| Ok(s.decode_regression(row)?.as_slice().to_vec()))
+            .collect(),
+    };
     let mut out = Vec::with_capacity(rows * dim);
     for r in per_row {
         out.extend(r?);

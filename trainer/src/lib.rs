@@ -1,18 +1,39 @@
-//! The host side of ActionMap: trains the heatmap head and the L1 regression baseline on
-//! exported backbone features, evaluates them, and writes weights files `actionmap-core` loads.
+//! Learning for ActionMap: trains the heatmap head and the L1 regression baseline on exported
+//! backbone features, evaluates them, and moves them to and from PyTorch.
 //!
-//! All grid, target, loss and decoder math comes from `actionmap-core`; faer does the matrix
-//! products and rayon the parallel loops.
+//! All grid, target, loss and decoder math comes from `actionmap-core`; the files it reads and
+//! writes (features, weights, figures) from `actionmap-host`; faer does the matrix products and
+//! rayon the parallel loops. The `trainer` command line is the `actionmap-cli` crate.
+//!
+//! | module | job |
+//! |---|---|
+//! | [`config`] | what `trainer fit` can be told |
+//! | [`spec`] | the head spec for a data set: layout, exact q01 / q99, grids |
+//! | [`split`] | episode-held-out validation, stratified data fractions |
+//! | [`batch`] | batches gathered from the features file |
+//! | [`model`], [`layers`], [`gemm`] | the forward and backward pass |
+//! | [`optim`] | AdamW and the schedules |
+//! | [`train`], [`checkpoint`] | the loop, resumable bit for bit |
+//! | [`eval`] | losses, per-axis errors, every decoder, predictions |
+//! | [`torch`] | the PyTorch `state_dict`, both ways |
+//! | [`plot`] | the loss curve and heatmap figures |
+//! | [`error`] | the one error type |
 
+pub mod batch;
 pub mod checkpoint;
-pub mod data;
+pub mod config;
+pub mod error;
 pub mod eval;
-pub mod export;
 pub mod gemm;
-pub mod io;
 pub mod layers;
 pub mod model;
 pub mod optim;
 pub mod plot;
-pub mod synthetic;
+pub mod spec;
+pub mod split;
+pub mod torch;
 pub mod train;
+
+pub use config::FitConfig;
+pub use error::TrainError;
+pub use train::{fit, CurvePoint, Fitted};

@@ -5,9 +5,9 @@
 //! vector behind the core's header, and gradients and optimizer moments use the same layout.
 
 use actionmap_core::loss;
-use actionmap_core::spec::{HeadKind, Kind, Param, TensorSpec};
+use actionmap_core::spec::{HeadKind, Kind, Param, TensorEntry};
 use actionmap_core::synth::Rng;
-use actionmap_core::{HeadSpec, InputMode};
+use actionmap_core::{ChunkLogits, HeadSpec, InputMode};
 use rayon::prelude::*;
 
 use crate::layers::{self, NormCache};
@@ -19,7 +19,7 @@ pub struct Model {
     pub spec: HeadSpec,
     /// Parameters, payload order.
     pub params: Vec<f32>,
-    tensors: Vec<TensorSpec>,
+    tensors: Vec<TensorEntry>,
 }
 
 /// One batch: `rows = B * T` chunk slots.
@@ -91,6 +91,19 @@ impl Cache {
             ..Cache::default()
         }
     }
+
+    /// The heatmap logits of the first `rows` slots of the last forward pass.
+    pub fn logits(&self, spec: &HeadSpec, rows: usize) -> actionmap_core::Result<ChunkLogits<'_>> {
+        fn part(v: &[f32], n: usize) -> &[f32] {
+            v.get(..n).unwrap_or(v)
+        }
+        ChunkLogits::new(
+            spec,
+            part(&self.lt, rows * spec.trans_bins()),
+            part(&self.lr, rows * spec.rot_bins()),
+            part(&self.lg, rows * spec.grip_bins()),
+        )
+    }
 }
 
 impl Model {
@@ -98,7 +111,7 @@ impl Model {
     /// LayerNorm 1/0, slot embedding `N(0, 0.02)`), deterministic in `seed`.
     pub fn init(spec: HeadSpec, seed: u64) -> actionmap_core::Result<Model> {
         spec.validate()?;
-        let tensors: Vec<TensorSpec> = spec.tensors()?.into_iter().collect();
+        let tensors: Vec<TensorEntry> = spec.tensors()?.into_iter().collect();
         let mut params = vec![0.0f32; spec.param_count()?];
         let mut rng = Rng::new(seed);
         for t in &tensors {
@@ -129,7 +142,7 @@ impl Model {
     /// A head from existing parameters (a loaded weights file or checkpoint).
     pub fn from_params(spec: HeadSpec, params: Vec<f32>) -> actionmap_core::Result<Model> {
         spec.validate()?;
-        let tensors: Vec<TensorSpec> = spec.tensors()?.into_iter().collect();
+        let tensors: Vec<TensorEntry> = spec.tensors()?.into_iter().collect();
         let expected = spec.param_count()?;
         if params.len() != expected {
             return Err(actionmap_core::Error::Length {
@@ -145,12 +158,27 @@ impl Model {
         })
     }
 
+    /// A head from a weights file's contents.
+    pub fn from_weights(w: actionmap_host::Weights) -> actionmap_core::Result<Model> {
+        Model::from_params(w.spec, w.params)
+    }
+
+    /// Reads the weights file at `path`.
+    pub fn read(path: &std::path::Path) -> Result<Model, crate::TrainError> {
+        Ok(Model::from_weights(actionmap_host::weights::read(path)?)?)
+    }
+
+    /// Writes this head as a weights file at `path`, atomically.
+    pub fn write(&self, path: &std::path::Path) -> Result<(), actionmap_host::WeightsError> {
+        actionmap_host::weights::write(path, &self.spec, &self.params)
+    }
+
     /// The tensors, payload order.
-    pub fn tensors(&self) -> &[TensorSpec] {
+    pub fn tensors(&self) -> &[TensorEntry] {
         &self.tensors
     }
 
-    fn find(&self, param: Param, kind: Kind) -> &TensorSpec {
+    fn find(&self, param: Param, kind: Kind) -> &TensorEntry {
         self.tensors
             .iter()
             .find(|t| t.param == param && t.kind == kind)
@@ -521,7 +549,7 @@ impl Model {
 }
 
 /// The input width of the Linear whose weight or bias `t` is.
-fn linear_in(tensors: &[TensorSpec], t: &TensorSpec) -> usize {
+fn linear_in(tensors: &[TensorEntry], t: &TensorEntry) -> usize {
     tensors
         .iter()
         .find(|w| w.param == t.param && w.kind == Kind::Weight && w.rank == 2)

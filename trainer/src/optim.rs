@@ -3,13 +3,34 @@
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-/// Learning-rate schedule.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, clap::ValueEnum)]
+/// Learning-rate schedule; its text form is `constant` or `cosine`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub enum Schedule {
     /// The OFT recipe: constant.
     Constant,
     /// The pi0.5 recipe: linear warm-up, then cosine from `lr` down to `lr_end`.
     Cosine,
+}
+
+impl std::fmt::Display for Schedule {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Schedule::Constant => "constant",
+            Schedule::Cosine => "cosine",
+        })
+    }
+}
+
+impl std::str::FromStr for Schedule {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "constant" => Ok(Schedule::Constant),
+            "cosine" => Ok(Schedule::Cosine),
+            _ => Err(format!("schedule {s:?}: expected constant or cosine")),
+        }
+    }
 }
 
 /// Learning rate at `step` (0-based) of `steps`.

@@ -7,10 +7,13 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
 use actionmap_core::ActionLayout;
-use actionmap_trainer::data::{split, DataError, Dataset};
-use actionmap_trainer::train::{layout_of, TrainError};
-use common::{f32s, f64s, i32s, i64s, values, write, TempDir, T};
+use actionmap_host::{DataError, Dataset};
+use actionmap_trainer::spec::layout_of;
+use actionmap_trainer::split::split;
+use actionmap_trainer::TrainError;
+use common::{f32s, f64s, i32s, i64s, values, write, T};
 use safetensors::tensor::Dtype;
+use tempfile::TempDir;
 
 const N: usize = 5;
 const TT: usize = 3;
@@ -32,7 +35,7 @@ fn open_err(
     tensors: &[T],
     meta: &[(&str, &str)],
 ) -> (DataError, String) {
-    let path = dir.path(name);
+    let path = dir.path().join(name);
     write(&path, tensors, meta);
     let err = match Dataset::open(&path) {
         Ok(_) => panic!("{name}: opened"),
@@ -54,8 +57,8 @@ fn contains(msg: &str, parts: &[&str]) {
 
 #[test]
 fn a_valid_file_opens() {
-    let dir = TempDir::new("valid");
-    let path = dir.path("ok.safetensors");
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ok.safetensors");
     write(
         &path,
         &[
@@ -87,8 +90,8 @@ fn a_valid_file_opens() {
 
 #[test]
 fn absent_task_and_episode_default() {
-    let dir = TempDir::new("defaults");
-    let path = dir.path("ok.safetensors");
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ok.safetensors");
     write(&path, &[features(), actions()], &[]);
     let ds = Dataset::open(&path).unwrap();
     assert_eq!(ds.task, vec![0; N]);
@@ -99,7 +102,7 @@ fn absent_task_and_episode_default() {
 
 #[test]
 fn missing_tensors() {
-    let dir = TempDir::new("missing");
+    let dir = tempfile::tempdir().unwrap();
     let (e, msg) = open_err(&dir, "nofeat.safetensors", &[actions()], &[]);
     assert!(matches!(
         e,
@@ -122,7 +125,7 @@ fn missing_tensors() {
 
 #[test]
 fn wrong_dtypes() {
-    let dir = TempDir::new("dtypes");
+    let dir = tempfile::tempdir().unwrap();
     let ints = i32s("features", &[N, TT, H], &vec![1; N * TT * H]);
     let (e, msg) = open_err(&dir, "f_i32.safetensors", &[ints, actions()], &[]);
     assert!(matches!(
@@ -169,7 +172,7 @@ fn wrong_dtypes() {
 
 #[test]
 fn inconsistent_shapes() {
-    let dir = TempDir::new("shapes");
+    let dir = tempfile::tempdir().unwrap();
     let f = f32s("features", &[N + 1, TT, H], &values((N + 1) * TT * H, 3));
     let (e, msg) = open_err(&dir, "f_n.safetensors", &[f, actions()], &[]);
     assert!(matches!(
@@ -271,7 +274,7 @@ fn inconsistent_shapes() {
 
 #[test]
 fn non_finite_values_name_tensor_and_index() {
-    let dir = TempDir::new("nonfinite");
+    let dir = tempfile::tempdir().unwrap();
     let mut f = values(N * TT * H, 1);
     f[(2 * TT + 1) * H + 3] = f32::NAN;
     let (e, msg) = open_err(
@@ -356,8 +359,8 @@ fn non_finite_values_name_tensor_and_index() {
 
 #[test]
 fn not_a_file_or_not_safetensors() {
-    let dir = TempDir::new("format");
-    let missing = dir.path("does-not-exist.safetensors");
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("does-not-exist.safetensors");
     let e = Dataset::open(&missing).err().unwrap();
     assert!(matches!(e, DataError::Io { .. }));
     let msg = e.to_string();
@@ -377,7 +380,7 @@ fn not_a_file_or_not_safetensors() {
             b
         }),
     ] {
-        let path = dir.path(name);
+        let path = dir.path().join(name);
         std::fs::write(&path, bytes).unwrap();
         let e = Dataset::open(&path).err().unwrap();
         assert!(matches!(e, DataError::Format { .. }), "{name}: {e:?}");
@@ -385,7 +388,7 @@ fn not_a_file_or_not_safetensors() {
     }
 
     // A valid file cut short.
-    let path = dir.path("cut.safetensors");
+    let path = dir.path().join("cut.safetensors");
     write(&path, &[features(), actions()], &[]);
     let bytes = std::fs::read(&path).unwrap();
     std::fs::write(&path, &bytes[..bytes.len() - 5]).unwrap();
@@ -395,8 +398,8 @@ fn not_a_file_or_not_safetensors() {
 
 #[test]
 fn bad_metadata() {
-    let dir = TempDir::new("meta");
-    let path = dir.path("meta.safetensors");
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("meta.safetensors");
     write(
         &path,
         &[features(), actions()],
@@ -430,7 +433,7 @@ fn bad_metadata() {
     contains(&e.to_string(), &["metadata `gripper_close`", "\"closed\""]);
 
     // A layout that parses but does not fit D.
-    let path = dir.path("meta7.safetensors");
+    let path = dir.path().join("meta7.safetensors");
     write(&path, &[features(), actions()], &[("layout", "xyz rpy g")]);
     let ds = Dataset::open(&path).unwrap();
     let e = layout_of(&ds, None).err().unwrap();
@@ -461,10 +464,10 @@ fn half_file(path: &Path, dtype: Dtype, f: &[f32], shape: &[usize]) {
 
 #[test]
 fn bf16_and_f16_features_read_as_f32() {
-    let dir = TempDir::new("half");
+    let dir = tempfile::tempdir().unwrap();
     let f: Vec<f32> = values(N * TT * H, 4).iter().map(|v| v * 3.0).collect();
     for dtype in [Dtype::BF16, Dtype::F16] {
-        let path = dir.path(&format!("{dtype:?}.safetensors"));
+        let path = dir.path().join(format!("{dtype:?}.safetensors"));
         half_file(&path, dtype, &f, &[N, TT, H]);
         let ds = Dataset::open(&path).unwrap();
         assert!(ds.per_slot);
@@ -486,10 +489,10 @@ fn bf16_and_f16_features_read_as_f32() {
 
 #[test]
 fn per_observation_features() {
-    let dir = TempDir::new("perobs");
+    let dir = tempfile::tempdir().unwrap();
     let f = values(N * H, 5);
     for dtype in [Dtype::F32, Dtype::F16] {
-        let path = dir.path(&format!("{dtype:?}.safetensors"));
+        let path = dir.path().join(format!("{dtype:?}.safetensors"));
         if dtype == Dtype::F32 {
             write(&path, &[f32s("features", &[N, H], &f), actions()], &[]);
         } else {
@@ -506,7 +509,7 @@ fn per_observation_features() {
                 assert!((got - orig).abs() <= 1e-3, "{dtype:?}: {got} vs {orig}");
             }
         }
-        let g = actionmap_trainer::train::gather(&ds, &[4, 1]);
+        let g = actionmap_trainer::batch::gather(&ds, &[4, 1]);
         assert_eq!(g.rows, 2 * TT);
         assert_eq!(g.features.len(), 2 * H);
         assert_eq!(g.actions.len(), 2 * TT * D);

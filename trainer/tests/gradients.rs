@@ -3,37 +3,25 @@
 
 use actionmap_core::spec::{HeadKind, Kind, Param};
 use actionmap_core::synth::Rng;
-use actionmap_core::{ActionLayout, Axis, Decoder, Grid3, GripperMap, HeadSpec, InputMode};
+use actionmap_core::{ActionLayout, HeadSpec, InputMode};
 use actionmap_trainer::model::{Batch, Cache, Model};
 
 mod common;
 
 /// A tiny head: trunk 12 wide with two blocks, 4x4x3 translation and 3x3x3 rotation grids.
 fn spec(kind: HeadKind, layout: ActionLayout, input: InputMode, grip_bins: u8) -> HeadSpec {
-    let heatmap = kind == HeadKind::Heatmap;
-    let norm = common::test_norm(layout);
-    HeadSpec {
-        kind,
-        layout,
-        norm,
-        trans_grid: Grid3::cube(Axis::padded(0.2, 1).unwrap(), [4, 4, 3]).unwrap(),
-        rot_grid: layout.rot().map(|_| {
-            Grid3::cube(Axis::new(-1.0, 1.0, 1).unwrap().periodic(true), [3, 3, 3]).unwrap()
-        }),
-        sigma_trans: 0.3,
-        sigma_rot: 0.4,
-        pad: 0.2,
-        gripper: GripperMap::default(),
-        grip_bins: if heatmap { grip_bins } else { 0 },
-        decoder: Decoder::default(),
-        chunk: 3,
-        input,
-        in_dim: 8,
-        hidden: 12,
-        blocks: 2,
-        trans_hidden: if heatmap { 10 } else { 0 },
-        rot_hidden: if heatmap { 6 } else { 0 },
-    }
+    common::test_builder(kind, layout, 3)
+        .trans_shape([4, 4, 3])
+        .sigma_trans(0.3)
+        .sigma_rot(0.4)
+        .pad(0.2)
+        .grip_bins(grip_bins)
+        .chunk(3)
+        .input(input)
+        .input_dim(8)
+        .widths(12, 2, 10, 6)
+        .build()
+        .unwrap()
 }
 
 /// A model with every parameter perturbed away from its initialization (LayerNorm weights off

@@ -4,14 +4,14 @@
 mod common;
 
 use actionmap_core::spec::HeadKind;
-use actionmap_trainer::data::Dataset;
+use actionmap_host::synthetic::Synthetic;
+use actionmap_host::Dataset;
 use actionmap_trainer::eval::{evaluate, predict};
-use actionmap_trainer::synthetic::Synthetic;
-use actionmap_trainer::train::{fit, FitConfig};
-use common::TempDir;
+use actionmap_trainer::{fit, FitConfig};
+use tempfile::TempDir;
 
 fn dataset(dir: &TempDir) -> Dataset {
-    let path = dir.path("reach.safetensors");
+    let path = dir.path().join("reach.safetensors");
     Synthetic {
         episodes: 32,
         steps: 12,
@@ -72,7 +72,7 @@ fn trivial_mae(ds: &Dataset, train: &[usize], val: &[usize]) -> f64 {
 }
 
 fn learns(kind: HeadKind) {
-    let dir = TempDir::new(&format!("learn-{kind:?}"));
+    let dir = tempfile::tempdir().unwrap();
     let ds = dataset(&dir);
     let fitted = fit(&ds, &config(kind, 500)).unwrap();
     let sp = &fitted.split;
@@ -136,7 +136,7 @@ fn regression_head_learns() {
 
 #[test]
 fn same_seed_same_curve() {
-    let dir = TempDir::new("determinism");
+    let dir = tempfile::tempdir().unwrap();
     let ds = dataset(&dir);
     for kind in [HeadKind::Heatmap, HeadKind::Regression] {
         let cfg = FitConfig {
@@ -146,7 +146,7 @@ fn same_seed_same_curve() {
         let a = fit(&ds, &cfg).unwrap();
         let b = fit(&ds, &cfg).unwrap();
         assert_eq!(a.curve.len(), 12);
-        let bits = |c: &[actionmap_trainer::train::CurvePoint]| -> Vec<(usize, u64, Option<u64>)> {
+        let bits = |c: &[actionmap_trainer::CurvePoint]| -> Vec<(usize, u64, Option<u64>)> {
             c.iter()
                 .map(|p| (p.step, p.train.to_bits(), p.val.map(f64::to_bits)))
                 .collect()

@@ -2,14 +2,14 @@
 
 mod common;
 
-use common::TempDir;
 use std::path::Path;
 
 use actionmap_core::spec::HeadKind;
-use actionmap_core::{ActionLayout, Axis, Decoder, Grid3, GripperMap, HeadSpec, InputMode};
+use actionmap_core::{ActionLayout, Axis, Grid3, HeadSpec};
+use actionmap_host::canvas::CanvasError;
 use actionmap_trainer::model::Model;
 use actionmap_trainer::plot::{heatmaps, heatmaps_size, loss_curve, PlotError, LOSS_CURVE_SIZE};
-use actionmap_trainer::train::CurvePoint;
+use actionmap_trainer::CurvePoint;
 
 /// Decodes a PNG fully; returns (width, height, RGB pixels).
 fn decode(path: &Path) -> (u32, u32, Vec<u8>) {
@@ -48,7 +48,7 @@ fn curve(n: usize, every: usize) -> Vec<CurvePoint> {
 
 #[test]
 fn loss_curve_writes_a_png_of_the_documented_size() {
-    let dir = TempDir::new("loss");
+    let dir = tempfile::tempdir().unwrap();
     for (name, c) in [
         ("long.png", curve(1000, 100)),
         ("short.png", curve(12, 5)),
@@ -78,20 +78,20 @@ fn loss_curve_writes_a_png_of_the_documented_size() {
                 .collect(),
         ),
     ] {
-        let path = dir.path(name);
+        let path = dir.path().join(name);
         loss_curve(&c, &path, "Heatmap head: libero-oft, seed 0").unwrap();
         let (w, h, rgb) = decode(&path);
         assert_eq!((w, h), LOSS_CURVE_SIZE, "{name}");
         assert_eq!(LOSS_CURVE_SIZE, (900, 560));
         assert!(colors(&rgb) > 4, "{name}: the figure is blank");
-        assert!(!dir.path(&format!("{name}.tmp")).exists());
+        assert!(!dir.path().join(format!("{name}.tmp")).exists());
     }
 }
 
 #[test]
 fn loss_curve_errors_are_typed() {
-    let dir = TempDir::new("losserr");
-    let path = dir.path("empty.png");
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("empty.png");
     let err = loss_curve(&[], &path, "t").unwrap_err();
     assert!(matches!(err, PlotError::Empty { .. }), "{err}");
     assert_eq!(
@@ -113,53 +113,36 @@ fn loss_curve_errors_are_typed() {
     assert!(!path.exists());
 
     // Under a regular file: the folder cannot be created.
-    let blocker = dir.path("file");
+    let blocker = dir.path().join("file");
     std::fs::write(&blocker, b"x").unwrap();
     let bad = blocker.join("loss.png");
     let err = loss_curve(&curve(10, 5), &bad, "t").unwrap_err();
-    assert!(matches!(err, PlotError::Io { .. }), "{err}");
+    assert!(
+        matches!(err, PlotError::Canvas(CanvasError::Io { .. })),
+        "{err}"
+    );
     assert!(
         err.to_string().starts_with(&format!("{}: ", bad.display())),
         "{err}"
     );
     // A folder in the way of the file itself.
-    let folder = dir.path("folder.png");
+    let folder = dir.path().join("folder.png");
     std::fs::create_dir_all(folder.join("x")).unwrap();
     assert!(matches!(
         loss_curve(&curve(10, 5), &folder, "t"),
-        Err(PlotError::Io { .. })
+        Err(PlotError::Canvas(CanvasError::Io { .. }))
     ));
 }
 
 fn spec(kind: HeadKind, layout: ActionLayout) -> HeadSpec {
-    let heatmap = kind == HeadKind::Heatmap;
-    let norm = common::test_norm(layout);
-    HeadSpec {
-        kind,
-        layout,
-        norm,
-        trans_grid: Grid3::cube(Axis::padded(0.2, 1).unwrap(), [16, 12, 8]).unwrap(),
-        rot_grid: layout.rot().map(|_| {
-            Grid3::cube(Axis::new(-1.0, 1.0, 1).unwrap().periodic(true), [6, 6, 6]).unwrap()
-        }),
-        sigma_trans: 0.1,
-        sigma_rot: 0.1,
-        pad: 0.2,
-        gripper: GripperMap::default(),
-        grip_bins: u8::from(heatmap && layout.grip().is_some()),
-        decoder: Decoder::default(),
-        chunk: 2,
-        input: InputMode::PerSlot,
-        in_dim: 4,
-        hidden: 8,
-        blocks: 1,
-        trans_hidden: if heatmap { 4 } else { 0 },
-        rot_hidden: if heatmap && layout.rot().is_some() {
-            4
-        } else {
-            0
-        },
-    }
+    let rot_hidden = if layout.rot().is_some() { 4 } else { 0 };
+    common::test_builder(kind, layout, 6)
+        .trans_shape([16, 12, 8])
+        .chunk(2)
+        .input_dim(4)
+        .widths(8, 1, 4, rot_hidden)
+        .build()
+        .unwrap()
 }
 
 /// Logits of a Gaussian bump around the target of `action` on `grid` (normalized `u`).
@@ -180,8 +163,8 @@ fn heatmaps_with_rotation() {
     let decoded = [0.2, -0.1, 1.2, 0.05, -0.2, 0.0, 1.0];
     let t = bump(&s.trans_grid, [0.0, 0.2, 0.4]);
     let r = bump(&s.rot_grid.unwrap(), [-0.5, 0.3, 0.0]);
-    let dir = TempDir::new("heat");
-    let path = dir.path("slot0.png");
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("slot0.png");
     heatmaps(&m, &t, &r, &truth, &decoded, &path).unwrap();
     let (w, h, rgb) = decode(&path);
     assert_eq!((w, h), heatmaps_size(&s));
@@ -198,8 +181,8 @@ fn heatmaps_without_rotation() {
     let s = spec(HeadKind::Heatmap, ActionLayout::XYZ_G);
     let m = Model::init(s.clone(), 0).unwrap();
     let t = bump(&s.trans_grid, [0.9, -0.9, 0.0]);
-    let dir = TempDir::new("heat2");
-    let path = dir.path("nested/slot.png");
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("nested/slot.png");
     // Rotation logits are ignored without rotation; actions far outside the grid are clamped.
     heatmaps(
         &m,
@@ -223,8 +206,8 @@ fn heatmaps_errors_are_typed() {
     let t = vec![0.0; nt];
     let r = vec![0.0; nr];
     let a = [0.0; 7];
-    let dir = TempDir::new("heaterr");
-    let path = dir.path("x.png");
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("x.png");
 
     let err = heatmaps(&m, &t[1..], &r, &a, &a, &path).unwrap_err();
     assert!(matches!(err, PlotError::Length { .. }), "{err}");
@@ -276,11 +259,14 @@ fn heatmaps_errors_are_typed() {
     assert!(matches!(err, PlotError::Head { .. }), "{err}");
     assert!(!path.exists());
 
-    let blocker = dir.path("file");
+    let blocker = dir.path().join("file");
     std::fs::write(&blocker, b"x").unwrap();
     let bad_path = blocker.join("x.png");
     let err = heatmaps(&m, &t, &r, &a, &a, &bad_path).unwrap_err();
-    assert!(matches!(err, PlotError::Io { .. }), "{err}");
+    assert!(
+        matches!(err, PlotError::Canvas(CanvasError::Io { .. })),
+        "{err}"
+    );
     assert!(
         err.to_string()
             .starts_with(&format!("{}: ", bad_path.display())),
@@ -299,8 +285,8 @@ fn heatmap_panels_are_max_projections_with_y_up() {
     t[s.trans_grid.ravel([3, 0, 1]).unwrap()] = 30.0;
     // Both markers at the grid's center (normalized 0), away from the cells checked below.
     let center = [0.1, -0.25, 1.0, 1.0];
-    let dir = TempDir::new("proj");
-    let path = dir.path("p.png");
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("p.png");
     heatmaps(&m, &t, &[], &center, &center, &path).unwrap();
     let (w, _, rgb) = decode(&path);
     let px = |x: u32, y: u32| {

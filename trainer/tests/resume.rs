@@ -4,10 +4,9 @@
 
 mod common;
 
-use actionmap_trainer::data::Dataset;
-use actionmap_trainer::synthetic::Synthetic;
-use actionmap_trainer::train::{fit, FitConfig, TrainError};
-use common::TempDir;
+use actionmap_host::synthetic::Synthetic;
+use actionmap_host::Dataset;
+use actionmap_trainer::{fit, FitConfig, TrainError};
 
 fn config(steps: usize) -> FitConfig {
     FitConfig {
@@ -26,8 +25,8 @@ fn config(steps: usize) -> FitConfig {
 
 #[test]
 fn resuming_from_a_checkpoint_reproduces_the_uninterrupted_run() {
-    let dir = TempDir::new("resume");
-    let data = dir.path("reach.safetensors");
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("reach.safetensors");
     Synthetic {
         episodes: 8,
         steps: 6,
@@ -42,7 +41,7 @@ fn resuming_from_a_checkpoint_reproduces_the_uninterrupted_run() {
 
     let straight = fit(&ds, &config(6)).unwrap();
 
-    let ckpt = dir.path("head.amap.ckpt");
+    let ckpt = dir.path().join("head.amap.ckpt");
     let first = FitConfig {
         checkpoint: Some(ckpt.clone()),
         checkpoint_every: 3,
@@ -65,8 +64,8 @@ fn resuming_from_a_checkpoint_reproduces_the_uninterrupted_run() {
 
 #[test]
 fn a_checkpoint_of_another_head_is_refused_with_a_message() {
-    let dir = TempDir::new("resume-mismatch");
-    let data = dir.path("reach.safetensors");
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("reach.safetensors");
     Synthetic {
         episodes: 6,
         steps: 4,
@@ -78,7 +77,7 @@ fn a_checkpoint_of_another_head_is_refused_with_a_message() {
     .write(&data)
     .unwrap();
     let ds = Dataset::open(&data).unwrap();
-    let ckpt = dir.path("head.amap.ckpt");
+    let ckpt = dir.path().join("head.amap.ckpt");
     fit(
         &ds,
         &FitConfig {

@@ -5,7 +5,7 @@
 //! `bench/decode_numpy.py`), both through `#[path]`, so Rust and numpy decode the very same
 //! numbers. Nothing here is part of the library.
 
-use actionmap_core::{ActionLayout, Axis, AxisNorm, Decoder, Grid3, HeadSpec, InputMode};
+use actionmap_core::{ActionLayout, Axis, Decoder, Grid3, HeadKind, HeadSpec};
 
 /// LIBERO/OFT translation grid shape (row-major).
 pub const TRANS: [usize; 3] = [48, 48, 24];
@@ -150,26 +150,13 @@ impl Case {
 pub fn libero_spec() -> Result<HeadSpec, actionmap_core::Error> {
     let trans = Axis::new(TRANS_LO_HI.0, TRANS_LO_HI.1, 1)?;
     let rot = Axis::new(ROT_LO_HI.0, ROT_LO_HI.1, 1)?;
-    let spec = HeadSpec {
-        kind: actionmap_core::spec::HeadKind::Heatmap,
-        layout: ActionLayout::XYZ_RPY_G,
-        norm: core::iter::repeat_n(AxisNorm::IDENTITY, 7).collect(),
-        trans_grid: Grid3::cube(trans, TRANS)?,
-        rot_grid: Some(Grid3::cube(rot, ROT)?),
-        sigma_trans: 0.1,
-        sigma_rot: 0.1,
-        pad: 0.2,
-        gripper: Default::default(),
-        grip_bins: 1,
-        decoder: "topk:10:1.0".parse::<Decoder>()?,
-        chunk: CHUNK as u16,
-        input: InputMode::PerSlot,
-        in_dim: 64,
-        hidden: 64,
-        blocks: 2,
-        trans_hidden: 64,
-        rot_hidden: 64,
-    };
-    spec.validate()?;
-    Ok(spec)
+    HeadSpec::builder(HeadKind::Heatmap, ActionLayout::XYZ_RPY_G)
+        .trans_grid(Grid3::cube(trans, TRANS)?)
+        .rot_grid(Grid3::cube(rot, ROT)?)
+        .pad(0.2)
+        .decoder("topk:10:1.0".parse::<Decoder>()?)
+        .chunk(CHUNK)
+        .input_dim(64)
+        .widths(64, 2, 64, 64)
+        .build()
 }

@@ -13,7 +13,9 @@
 //! a threshold), which makes the full-grid pass behind it about 3x cheaper.
 
 use actionmap_core::math::Exp;
-use actionmap_core::{Action, ConfidencePass, Decoder, Head, HeadSpec, LogitsMut, TopK};
+use actionmap_core::{
+    Action, ChunkLogits, ConfidencePass, Decoder, Head, HeadSpec, LogitsMut, TopK,
+};
 
 use crate::chunk::{Chunk, Step};
 use crate::event::Reject;
@@ -64,26 +66,13 @@ pub struct Ctx<'c, 'a, const K: usize, const M: usize> {
 
 /// `decoder` with the fast exponential, for the confidence pass.
 pub fn confidence_decoder(decoder: &Decoder) -> Decoder {
-    match *decoder {
-        Decoder::TopK { k, temperature, .. } => Decoder::TopK {
-            k,
-            temperature,
-            exp: Exp::Fast,
-        },
-        Decoder::SoftArgmax { temperature, .. } => Decoder::SoftArgmax {
-            temperature,
-            exp: Exp::Fast,
-        },
-        other => other,
-    }
+    decoder.with_exp(Exp::Fast)
 }
 
 /// Elements of a frame's data for `payload`, or `None` for features without a head.
 pub fn frame_len(spec: &HeadSpec, payload: Payload, with_head: bool) -> Option<usize> {
     match payload {
-        Payload::Logits => {
-            Some(spec.chunk() * (spec.trans_bins() + spec.rot_bins() + spec.grip_bins()))
-        }
+        Payload::Logits => Some(ChunkLogits::frame_len(spec, spec.chunk())),
         Payload::Features => with_head.then(|| spec.feature_len()),
     }
 }
@@ -167,41 +156,33 @@ impl<'f> Job<'f> {
     ) -> Result<Option<Chunk>, Reject> {
         let s = ctx.spec;
         let t = usize::from(self.slot);
-        let (nt, nr, ng, n) = (s.trans_bins(), s.rot_bins(), s.grip_bins(), s.chunk());
-        let (slot_logits, scratch) = split(ctx.work, nt + nr + ng);
+        let (slot_work, scratch) = split(ctx.work, ChunkLogits::frame_len(s, 1));
         if self.stage == Stage::Forward {
             let head = ctx.head.ok_or(Reject::NoHead)?;
-            let (trans, rest) = split(slot_logits, nt);
-            let (rot, grip) = split(rest, nr);
-            let out = LogitsMut { trans, rot, grip };
+            let out = LogitsMut::split_frame(s, slot_work, 1).map_err(Reject::Decode)?;
             head.forward_slot(t, self.frame.data, scratch, out)
                 .map_err(Reject::Decode)?;
             self.stage = Stage::Decode;
             return Ok(None);
         }
         // This slot's logits: in the frame, or in the work buffer after the forward pass.
-        let (trans, rot, grip): (&[f32], &[f32], &[f32]) = match self.frame.payload {
-            Payload::Logits => {
-                let at = |base: usize, bins: usize| base + t * bins..base + (t + 1) * bins;
-                let d = &*self.frame.data;
-                let empty: &[f32] = &[];
-                (
-                    d.get(at(0, nt)).unwrap_or(empty),
-                    d.get(at(n * nt, nr)).unwrap_or(empty),
-                    d.get(at(n * (nt + nr), ng)).unwrap_or(empty),
-                )
-            }
-            Payload::Features => {
-                let (a, rest) = slot_logits.split_at(nt.min(slot_logits.len()));
-                let (b, c) = rest.split_at(nr.min(rest.len()));
-                (a, b, c)
-            }
+        let (logits, k) = match self.frame.payload {
+            Payload::Logits => (ChunkLogits::from_frame(s, self.frame.data, s.chunk()), t),
+            Payload::Features => (ChunkLogits::from_frame(s, slot_work, 1), 0),
         };
+        let slot = logits
+            .map_err(Reject::Decode)?
+            .slot(k)
+            .ok_or(Reject::FrameLength {
+                expected: s.chunk(),
+                actual: t,
+            })?;
+        let (trans, rot) = (slot.trans, slot.rot);
         match self.stage {
             Stage::Forward => {}
             Stage::Decode => {
                 let a = s
-                    .decode_action(ctx.decoder, trans, rot, grip, ctx.topk)
+                    .decode_action(ctx.decoder, slot, ctx.topk)
                     .map_err(Reject::Decode)?;
                 self.action = Some(a);
                 self.stage = Stage::ConfTrans;

@@ -2,7 +2,7 @@
 //!
 //! It embeds a small trained head (`data/head.amap`, 16x16x8 translation grid, `xyz g`) and
 //! [`OBSERVATIONS`] held-out observations of the trainer's synthetic reaching set
-//! (`data/features.f32`), both written by `cargo run --release -p firmware-sim --bin
+//! (`data/features.f32`), both written by `cargo run --release -p actionmap-cli --bin
 //! make-mcu-data`. [`run`] drives the controller for [`TICKS`] ticks: every 100 ticks the next
 //! observation arrives as a features frame (the forward pass and decode run inside the ticks),
 //! one corrupted chunk is sent and must be refused, and everything is printed as lines of text.
@@ -24,12 +24,8 @@
 use core::fmt::{self, Write};
 
 use actionmap_controller::{Chunk, Config, Controller, Frame, Msg, Payload, QueueLink, Step, AXES};
-use actionmap_core::Head;
+use actionmap_core::{Aligned, Head};
 use heapless::spsc::Queue;
-
-/// Bytes aligned for in-place parsing (the payload is borrowed as `f32`).
-#[repr(C, align(64))]
-pub struct Aligned<B: ?Sized>(pub B);
 
 /// The embedded weights file.
 pub static HEAD: &Aligned<[u8]> = &Aligned(*include_bytes!("../data/head.amap"));

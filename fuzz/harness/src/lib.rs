@@ -14,18 +14,19 @@ use actionmap_core::math::Exp;
 use actionmap_core::spec::{Action, HeadKind};
 use actionmap_core::topk::{argmax, MAX_CHUNKS, MAX_TOPK};
 use actionmap_core::{
-    ActionLayout, Axis, Decoder, Grid3, Head, HeadSpec, LogitsMut, TopK, ABLATION,
+    ActionLayout, Axis, Decoder, Grid3, Head, HeadSpec, LogitsMut, SlotLogits, TopK, ABLATION,
 };
+use actionmap_host::AlignedBytes;
 
 /// The fuzz targets, by name.
-pub const TARGETS: [&str; 3] = ["parse_weights", "decode_logits", "decoder_spec"];
+pub const TARGETS: [&str; 3] = ["parse_weights", "decode_logits", "decoder_text"];
 
 /// Runs target `name` on `data`; `false` if there is no such target.
 pub fn run(name: &str, data: &[u8]) -> bool {
     match name {
         "parse_weights" => parse_weights(data),
         "decode_logits" => decode_logits(data),
-        "decoder_spec" => decoder_spec(data),
+        "decoder_text" => decoder_text(data),
         _ => return false,
     }
     true
@@ -35,35 +36,6 @@ pub fn run(name: &str, data: &[u8]) -> bool {
 type BigTopK = TopK<MAX_TOPK, MAX_CHUNKS>;
 /// A tiny top-k scratch: four chunk slots force chunks longer than 64 on small grids.
 type SmallTopK = TopK<16, 4>;
-
-/// A 4-byte aligned byte buffer, so the weights payload can be borrowed as `&[f32]`.
-struct Aligned {
-    words: Vec<u32>,
-    len: usize,
-}
-
-impl Aligned {
-    fn zeroed(len: usize) -> Self {
-        Aligned {
-            words: vec![0; len.div_ceil(4)],
-            len,
-        }
-    }
-
-    fn from_bytes(bytes: &[u8]) -> Self {
-        let mut a = Aligned::zeroed(bytes.len());
-        a.bytes_mut().copy_from_slice(bytes);
-        a
-    }
-
-    fn bytes(&self) -> &[u8] {
-        &bytemuck::cast_slice::<u32, u8>(&self.words)[..self.len]
-    }
-
-    fn bytes_mut(&mut self) -> &mut [u8] {
-        &mut bytemuck::cast_slice_mut::<u32, u8>(&mut self.words)[..self.len]
-    }
-}
 
 // ---------------------------------------------------------------------------------------------
 // parse_weights
@@ -81,7 +53,7 @@ pub fn parse_weights(data: &[u8]) {
     // As given: the fuzzer's buffer may or may not be 4-byte aligned.
     let _ = format::parse(data);
     let mut buf = if data.starts_with(&MAGIC[..4]) {
-        Aligned::from_bytes(data)
+        AlignedBytes::copy_from(data)
     } else {
         let n = data.len().min(2);
         let mut len = [0u8; 2];
@@ -91,25 +63,25 @@ pub fn parse_weights(data: &[u8]) {
         let (header, payload) = rest.split_at(header_len);
         frame(header, &payload[..payload.len() / 4 * 4])
     };
-    match format::parse(buf.bytes()) {
-        Ok(file) => return exercise(buf.bytes(), &file),
+    match format::parse(buf.as_bytes()) {
+        Ok(file) => return exercise(buf.as_bytes(), &file),
         Err(Error::Checksum { computed, .. }) => {
-            buf.bytes_mut()[24..28].copy_from_slice(&computed.to_le_bytes());
+            buf.as_mut_bytes()[24..28].copy_from_slice(&computed.to_le_bytes());
         }
         Err(_) => return,
     }
-    match format::parse(buf.bytes()) {
-        Ok(file) => exercise(buf.bytes(), &file),
+    match format::parse(buf.as_bytes()) {
+        Ok(file) => exercise(buf.as_bytes(), &file),
         Err(e @ Error::Checksum { .. }) => panic!("checksum still wrong once fixed: {e}"),
         Err(_) => {}
     }
 }
 
 /// A weights file around `header` and `payload` with the checksum field left at 0.
-fn frame(header: &[u8], payload: &[u8]) -> Aligned {
+fn frame(header: &[u8], payload: &[u8]) -> AlignedBytes {
     let offset = (PREAMBLE + header.len()).div_ceil(format::PAYLOAD_ALIGN) * format::PAYLOAD_ALIGN;
-    let mut buf = Aligned::zeroed(offset + payload.len());
-    let b = buf.bytes_mut();
+    let mut buf = AlignedBytes::zeroed(offset + payload.len());
+    let b = buf.as_mut_bytes();
     b[..8].copy_from_slice(&MAGIC);
     b[8..10].copy_from_slice(&VERSION.to_le_bytes());
     b[12..16].copy_from_slice(&(header.len() as u32).to_le_bytes());
@@ -122,9 +94,9 @@ fn frame(header: &[u8], payload: &[u8]) -> Aligned {
 /// Everything a caller does with a file that parsed.
 fn exercise(bytes: &[u8], file: &File<'_>) {
     // The same bytes one byte off alignment are never borrowed as f32.
-    let mut shifted = Aligned::zeroed(bytes.len() + 1);
-    shifted.bytes_mut()[1..].copy_from_slice(bytes);
-    match format::parse(&shifted.bytes()[1..]) {
+    let mut shifted = AlignedBytes::zeroed(bytes.len() + 1);
+    shifted.as_mut_bytes()[1..].copy_from_slice(bytes);
+    match format::parse(&shifted.as_bytes()[1..]) {
         Err(Error::Misaligned) => {}
         other => panic!("a misaligned payload gave {other:?}"),
     }
@@ -136,11 +108,11 @@ fn exercise(bytes: &[u8], file: &File<'_>) {
 
     // parse(encode(parse(x))) == parse(x).
     let len = format::encoded_len(spec).unwrap_or_else(|e| panic!("encoded_len: {e}"));
-    let mut out = Aligned::zeroed(len);
-    let written = format::encode_into(spec, file.params, out.bytes_mut())
+    let mut out = AlignedBytes::zeroed(len);
+    let written = format::encode_into(spec, file.params, out.as_mut_bytes())
         .unwrap_or_else(|e| panic!("encode_into of a parsed file: {e}"));
     assert_eq!(written, len);
-    let again = format::parse(out.bytes()).unwrap_or_else(|e| panic!("re-encoded file: {e}"));
+    let again = format::parse(out.as_bytes()).unwrap_or_else(|e| panic!("re-encoded file: {e}"));
     assert_eq!(again.spec, file.spec);
     assert!(
         again
@@ -293,7 +265,7 @@ fn check_action(
     grip: &[f32],
     topk: &mut BigTopK,
 ) {
-    match s.decode_action(d, trans, rot, grip, topk) {
+    match s.decode_action(d, SlotLogits { trans, rot, grip }, topk) {
         Ok(a) => check_decoded(s, &format!("decode_action({d})"), &a, true),
         Err(Error::NonFinite { .. }) => {
             let finite = |z: &[f32]| z.iter().all(|x| x.is_finite());
@@ -689,12 +661,12 @@ fn check_select<const K: usize, const M: usize>(
 }
 
 // ---------------------------------------------------------------------------------------------
-// decoder_spec
+// decoder_text
 // ---------------------------------------------------------------------------------------------
 
-/// `decoder_spec`: arbitrary text to [`Decoder`] and [`ActionLayout`]'s `FromStr`; what parses
+/// `decoder_text`: arbitrary text to [`Decoder`] and [`ActionLayout`]'s `FromStr`; what parses
 /// validates and survives a `Display` round trip, what does not gives the typed error.
-pub fn decoder_spec(data: &[u8]) {
+pub fn decoder_text(data: &[u8]) {
     let Ok(s) = core::str::from_utf8(data) else {
         return;
     };
@@ -709,7 +681,7 @@ pub fn decoder_spec(data: &[u8]) {
             assert_eq!(back, d, "{s:?} -> {text:?}");
             assert_eq!(back.to_string(), text);
         }
-        Err(Error::DecoderSpec | Error::InvalidParameter { .. }) => {}
+        Err(Error::DecoderText | Error::InvalidParameter { .. }) => {}
         Err(e) => panic!("Decoder::from_str({s:?}): unexpected error {e}"),
     }
     match s.parse::<ActionLayout>() {
@@ -721,7 +693,7 @@ pub fn decoder_spec(data: &[u8]) {
             assert_eq!(text, s.split_whitespace().collect::<Vec<_>>().join(" "));
             assert_eq!(text.parse::<ActionLayout>(), Ok(l), "{s:?} -> {text:?}");
         }
-        Err(Error::LayoutSpec) => {}
+        Err(Error::LayoutText) => {}
         Err(e) => panic!("ActionLayout::from_str({s:?}): unexpected error {e}"),
     }
 }

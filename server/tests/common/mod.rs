@@ -6,9 +6,7 @@ use std::net::SocketAddr;
 use std::time::Duration;
 
 use actionmap_core::spec::HeadKind;
-use actionmap_core::{
-    ActionLayout, Axis, AxisNorm, Decoder, Grid3, Head, HeadSpec, InputMode, LogitsMut, TopK,
-};
+use actionmap_core::{ActionLayout, Axis, AxisNorm, Decoder, Grid3, Head, HeadSpec, InputMode};
 use actionmap_server::{Config, Policy, Server};
 use futures_util::{SinkExt, StreamExt};
 use rmpv::Value;
@@ -70,48 +68,11 @@ pub fn policy(spec: &HeadSpec, decoder: Option<Decoder>) -> Policy {
     Policy::new(spec.clone(), params(spec), decoder).unwrap()
 }
 
-/// Actions `[T * D]` by the core path: forward pass, then per-slot decoding.
+/// Actions `[T * D]` by the core's reference path.
 pub fn core_actions(spec: &HeadSpec, decoder: &Decoder, features: &[f32]) -> Vec<f32> {
     let p = params(spec);
     let head = Head::new(spec.clone(), &p).unwrap();
-    let (t, dim) = (spec.chunk(), spec.layout.dim());
-    let mut scratch = vec![0.0; spec.scratch_len()];
-    match spec.kind {
-        HeadKind::Heatmap => {
-            let (nt, nr, ng) = (spec.trans_bins(), spec.rot_bins(), spec.grip_bins());
-            let (mut lt, mut lr, mut lg) =
-                (vec![0.0; t * nt], vec![0.0; t * nr], vec![0.0; t * ng]);
-            let logits = LogitsMut {
-                trans: &mut lt,
-                rot: &mut lr,
-                grip: &mut lg,
-            };
-            head.forward(features, &mut scratch, logits).unwrap();
-            let mut top = TopK::<1024, 4096>::new();
-            (0..t)
-                .flat_map(|k| {
-                    spec.decode_action(
-                        decoder,
-                        &lt[k * nt..][..nt],
-                        &lr[k * nr..][..nr],
-                        &lg[k * ng..][..ng],
-                        &mut top,
-                    )
-                    .unwrap()
-                    .as_slice()
-                    .to_vec()
-                })
-                .collect()
-        }
-        HeadKind::Regression => {
-            let mut out = vec![0.0; t * dim];
-            head.forward_regression(features, &mut scratch, &mut out)
-                .unwrap();
-            out.chunks_exact(dim)
-                .flat_map(|o| spec.decode_regression(o).unwrap().as_slice().to_vec())
-                .collect()
-        }
-    }
+    actionmap_host::reference::actions(&head, features, decoder).unwrap()
 }
 
 /// A running server; dropping the handle stops its accept loop.

@@ -1,41 +1,10 @@
-//! Helpers shared by the trainer's integration tests: unique temp folders and safetensors files.
+//! Helpers shared by the trainer's integration tests: safetensors files to write.
 #![allow(dead_code)]
 
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::path::Path;
 
 use safetensors::tensor::{Dtype, TensorView};
-
-/// A fresh, empty folder under the system temp dir, removed on drop.
-pub struct TempDir(pub PathBuf);
-
-impl TempDir {
-    pub fn new(name: &str) -> TempDir {
-        static COUNTER: AtomicUsize = AtomicUsize::new(0);
-        let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-        let nanos = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.subsec_nanos());
-        let dir = std::env::temp_dir().join(format!(
-            "actionmap-trainer-test-{name}-{}-{n}-{nanos}",
-            std::process::id()
-        ));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        TempDir(dir)
-    }
-
-    pub fn path(&self, file: &str) -> PathBuf {
-        self.0.join(file)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
 
 /// One tensor to write: name, dtype, shape, little-endian bytes.
 pub struct T {
@@ -130,4 +99,22 @@ pub fn test_norm(
         norm[g] = actionmap_core::AxisNorm::IDENTITY;
     }
     norm
+}
+
+/// A builder for the small test heads: `kind` over `layout` with [`test_norm`] stats and, with
+/// rotation, a periodic rotation grid of `rot` bins per axis.
+pub fn test_builder(
+    kind: actionmap_core::HeadKind,
+    layout: actionmap_core::ActionLayout,
+    rot: usize,
+) -> actionmap_core::HeadSpecBuilder {
+    use actionmap_core::{Axis, Grid3, HeadSpec};
+    let b = HeadSpec::builder(kind, layout).norm(test_norm(layout));
+    match layout.rot() {
+        Some(_) => {
+            let axis = Axis::new(-1.0, 1.0, 1).unwrap().periodic(true);
+            b.rot_grid(Grid3::cube(axis, [rot; 3]).unwrap())
+        }
+        None => b,
+    }
 }

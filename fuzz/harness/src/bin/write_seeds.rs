@@ -25,40 +25,34 @@ fn params(n: usize) -> Vec<f32> {
 /// A 7-D head with a periodic rotation grid, two gripper bins and per-observation input.
 fn spec_7d() -> Result<HeadSpec> {
     let rot = Axis::new(-1.0, 1.0, 1)?.periodic(true);
-    Ok(HeadSpec {
-        kind: HeadKind::Heatmap,
-        layout: ActionLayout::XYZ_RPY_G,
-        norm: core::iter::repeat_n(AxisNorm::new(-0.5, 0.5)?, 7).collect(),
-        trans_grid: Grid3::cube(Axis::padded(0.2, 1)?, [6, 6, 4])?,
-        rot_grid: Some(Grid3::cube(rot, [4, 4, 4])?),
-        sigma_rot: 0.2,
-        grip_bins: 2,
-        decoder: "softargmax:0.5".parse()?,
-        chunk: 3,
-        input: InputMode::PerObservation,
-        in_dim: 6,
-        hidden: 8,
-        blocks: 1,
-        trans_hidden: 5,
-        rot_hidden: 4,
-        ..HeadSpec::example()?
-    })
+    Ok(
+        HeadSpec::builder(HeadKind::Heatmap, ActionLayout::XYZ_RPY_G)
+            .norm([AxisNorm::new(-0.5, 0.5)?; 7])
+            .trans_shape([6, 6, 4])
+            .rot_grid(Grid3::cube(rot, [4, 4, 4])?)
+            .sigma_rot(0.2)
+            .grip_bins(2)
+            .decoder("softargmax:0.5".parse()?)
+            .chunk(3)
+            .input(InputMode::PerObservation)
+            .input_dim(6)
+            .widths(8, 1, 5, 4)
+            .build()?,
+    )
 }
 
 fn weights_seeds() -> Result<Vec<Vec<u8>>> {
-    let minimal = HeadSpec {
-        kind: HeadKind::Heatmap,
-        decoder: Decoder::Argmax,
-        blocks: 0,
-        chunk: 1,
-        ..HeadSpec::example()?
-    };
+    let minimal = HeadSpec::example()?
+        .into_builder()
+        .decoder(Decoder::Argmax)
+        .widths(16, 0, 12, 0)
+        .chunk(1)
+        .build()?;
     // OpenVLA-OFT's L1 regression baseline (no gripper logits: the gripper is regressed).
-    let regression = HeadSpec {
-        kind: HeadKind::Regression,
-        grip_bins: 0,
-        ..spec_7d()?
-    };
+    let regression = spec_7d()?
+        .into_builder()
+        .kind(HeadKind::Regression)
+        .build()?;
     let mut seeds = Vec::new();
     for spec in [HeadSpec::example()?, spec_7d()?, minimal, regression] {
         let p = params(spec.param_count()?);

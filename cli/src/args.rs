@@ -1,0 +1,302 @@
+//! The command line: every subcommand and flag of `trainer`, and how `fit`'s flags become a
+//! [`FitConfig`].
+
+use std::path::PathBuf;
+
+use actionmap_core::spec::HeadKind;
+use actionmap_core::{ActionLayout, Decoder, GripperMap};
+use actionmap_trainer::optim::Schedule;
+use actionmap_trainer::FitConfig;
+use clap::{Parser, Subcommand, ValueEnum};
+
+#[derive(Parser)]
+#[command(
+    name = "trainer",
+    version,
+    about = "Train and run ActionMap heatmap heads and their L1 baseline"
+)]
+pub struct Cli {
+    /// The command.
+    #[command(subcommand)]
+    pub cmd: Cmd,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum HeadArg {
+    /// The ActionMap voxel heatmap head.
+    Heatmap,
+    /// OpenVLA-OFT's L1 regression head.
+    L1,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum ExportFormat {
+    /// A PyTorch `state_dict` in safetensors.
+    Torch,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum Preset {
+    /// CPU-sized: trunk 512, branches 256 / 128.
+    Cpu,
+    /// The published OpenVLA-OFT head: trunk 4096, branches 1024 / 512, batch 64.
+    Oft,
+    /// The pi0.5 recipe: trunk 1024, 64^3 / 48^3 grids, sigma 0.15, cosine 5e-5 -> 3e-5.
+    Pi05,
+}
+
+#[derive(clap::Args)]
+pub struct FitArgs {
+    /// Features file (safetensors); without it, the bundled MetaWorld MT10 demonstrations.
+    pub features: Option<PathBuf>,
+    /// Output weights file.
+    #[arg(short, long, default_value = "actionmap-head.amap")]
+    pub output: PathBuf,
+    /// Head to train.
+    #[arg(long, value_enum, default_value = "heatmap")]
+    pub head: HeadArg,
+    /// Size and recipe preset; the flags below override it.
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub preset: Preset,
+    #[arg(long)]
+    pub steps: Option<usize>,
+    #[arg(long)]
+    pub batch: Option<usize>,
+    #[arg(long)]
+    pub lr: Option<f32>,
+    /// Final learning rate of the cosine schedule.
+    #[arg(long)]
+    pub lr_end: Option<f32>,
+    /// Learning-rate schedule: constant or cosine.
+    #[arg(long)]
+    pub schedule: Option<Schedule>,
+    #[arg(long)]
+    pub warmup: Option<usize>,
+    #[arg(long)]
+    pub weight_decay: Option<f32>,
+    /// Translation grid, e.g. 48x48x24.
+    #[arg(long, value_parser = parse_grid)]
+    pub trans_grid: Option<[usize; 3]>,
+    /// Rotation grid, e.g. 24x24x24.
+    #[arg(long, value_parser = parse_grid)]
+    pub rot_grid: Option<[usize; 3]>,
+    /// Gaussian-blob sigma, normalized units.
+    #[arg(long)]
+    pub sigma: Option<f32>,
+    /// Translation grid padding beyond [-1, 1] (default 2 sigma; 0 reproduces the released scripts).
+    #[arg(long)]
+    pub pad: Option<f32>,
+    #[arg(long)]
+    pub hidden: Option<usize>,
+    #[arg(long)]
+    pub blocks: Option<usize>,
+    #[arg(long)]
+    pub trans_hidden: Option<usize>,
+    #[arg(long)]
+    pub rot_hidden: Option<usize>,
+    /// Stratified per-task fraction of the training episodes to keep.
+    #[arg(long, default_value_t = 1.0)]
+    pub fraction: f64,
+    /// Fraction of each task's episodes held out for validation.
+    #[arg(long, default_value_t = 0.1)]
+    pub val_fraction: f64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Action layout, e.g. "xyz rpy g" (default: the file's metadata, else inferred from D).
+    #[arg(long)]
+    pub layout: Option<ActionLayout>,
+    /// Gripper command values "OPEN,CLOSE" (default: metadata, else -1,1).
+    #[arg(long, value_parser = parse_gripper)]
+    pub gripper: Option<GripperMap>,
+    /// Validate every N steps.
+    #[arg(long, default_value_t = 100)]
+    pub eval_every: usize,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Write a checkpoint (HEAD.ckpt) every N steps, atomically; 0 disables.
+    #[arg(long, default_value_t = 500)]
+    pub checkpoint_every: usize,
+    /// Resume from HEAD.ckpt if it exists (same data and flags give the same loss curve).
+    #[arg(long)]
+    pub resume: bool,
+}
+
+#[derive(Subcommand)]
+pub enum Cmd {
+    /// Train a head.
+    Fit(Box<FitArgs>),
+    /// Evaluate a head: loss, per-axis MAE in robot units, gripper accuracy, all eleven decoders.
+    Eval {
+        head: PathBuf,
+        features: PathBuf,
+        /// Also write the report as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        #[arg(long, default_value_t = 64)]
+        batch: usize,
+    },
+    /// Decode actions `[N, T, D]` in robot units into a safetensors file.
+    Predict {
+        head: PathBuf,
+        features: PathBuf,
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Decoder (default: the head's), e.g. topk:10:1.0, softargmax:0.3, mean:100, argmax.
+        #[arg(long)]
+        decoder: Option<Decoder>,
+        #[arg(long, default_value_t = 64)]
+        batch: usize,
+        /// Also write the raw logits: `translation` [N*T, bins], `rotation`, `gripper`.
+        #[arg(long)]
+        logits: bool,
+    },
+    /// Decode stored logits (`translation` [N, bins], `rotation` [N, bins], `gripper` [N, 1|2])
+    /// with a head's grids and normalization into `actions` [N, D].
+    Decode {
+        head: PathBuf,
+        logits: PathBuf,
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Decoder (default: the head's).
+        #[arg(long)]
+        decoder: Option<Decoder>,
+    },
+    /// Write a head as a PyTorch `state_dict` (safetensors, published names, `[out, in]`).
+    Export {
+        head: PathBuf,
+        /// Output format (only `torch`).
+        #[arg(long, value_enum, default_value = "torch")]
+        format: ExportFormat,
+        #[arg(short, long)]
+        output: PathBuf,
+    },
+    /// Read a `state_dict` written by `export` (or a foreign one, with `--spec-from`) back into a head.
+    Import {
+        state_dict: PathBuf,
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Take the head's spec from this weights file instead of the state_dict's metadata.
+        #[arg(long)]
+        spec_from: Option<PathBuf>,
+    },
+    /// Plot one slot's predicted heatmaps (max-projected panels, ground truth and decoded action marked).
+    Viz {
+        head: PathBuf,
+        features: PathBuf,
+        /// Sample index.
+        #[arg(long, default_value_t = 0)]
+        sample: usize,
+        /// Chunk slot.
+        #[arg(long, default_value_t = 0)]
+        slot: usize,
+        #[arg(short, long)]
+        output: PathBuf,
+    },
+    /// Print a head's header.
+    Inspect {
+        head: PathBuf,
+        /// As JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Serve a head over openpi's websocket policy protocol (msgpack-numpy) until SIGINT/SIGTERM.
+    Serve {
+        head: PathBuf,
+        #[arg(long, default_value = "127.0.0.1")]
+        host: String,
+        /// Port (0 picks a free one; the `serving` line shows it).
+        #[arg(long, default_value_t = 8000)]
+        port: u16,
+        /// Observation key holding the features: [H] per observation, [T, H] per slot.
+        #[arg(long, default_value = "features")]
+        obs_key: String,
+        /// Decoder (default: the head's); an L1 head has none and ignores it.
+        #[arg(long)]
+        decoder: Option<Decoder>,
+        /// Largest observation message answered, in bytes.
+        #[arg(long, default_value_t = actionmap_server::server::DEFAULT_MAX_MESSAGE_BYTES)]
+        max_message_bytes: usize,
+    },
+}
+
+pub fn parse_grid(s: &str) -> Result<[usize; 3], String> {
+    let v: Vec<usize> = s
+        .split('x')
+        .map(|p| p.trim().parse::<usize>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| format!("grid {s:?}: {e}"))?;
+    match v[..] {
+        [a, b, c] if a > 0 && b > 0 && c > 0 => Ok([a, b, c]),
+        _ => Err(format!(
+            "grid {s:?}: expected three positive sizes like 48x48x24"
+        )),
+    }
+}
+
+pub fn parse_gripper(s: &str) -> Result<GripperMap, String> {
+    let v: Vec<f32> = s
+        .split(',')
+        .map(|p| p.trim().parse::<f32>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| format!("gripper {s:?}: {e}"))?;
+    match v[..] {
+        [open, close] => {
+            let g = GripperMap { open, close };
+            g.validate().map_err(|e| format!("gripper {s:?}: {e}"))?;
+            Ok(g)
+        }
+        _ => Err(format!("gripper {s:?}: expected OPEN,CLOSE like -1,1")),
+    }
+}
+
+/// The training configuration `a` asks for: the preset, then every flag given.
+pub fn config(a: &FitArgs) -> FitConfig {
+    let mut c = FitConfig::default();
+    match a.preset {
+        Preset::Cpu => {}
+        Preset::Oft => {
+            (c.hidden, c.trans_hidden, c.rot_hidden, c.batch) = (4096, 1024, 512, 64);
+        }
+        Preset::Pi05 => {
+            let p = actionmap_core::grid::preset::PI05;
+            (c.hidden, c.trans_hidden, c.rot_hidden) = (1024, 1024, 512);
+            (c.trans_grid, c.rot_grid, c.sigma) = (p.trans, p.rot, p.sigma);
+            (c.schedule, c.lr, c.lr_end, c.warmup) = (Schedule::Cosine, 5e-5, 3e-5, 1000);
+        }
+    }
+    c.kind = match a.head {
+        HeadArg::Heatmap => HeadKind::Heatmap,
+        HeadArg::L1 => HeadKind::Regression,
+    };
+    macro_rules! set {
+        ($($f:ident),*) => { $(if let Some(v) = a.$f { c.$f = v; })* };
+    }
+    set!(
+        steps,
+        batch,
+        lr,
+        lr_end,
+        schedule,
+        warmup,
+        weight_decay,
+        trans_grid,
+        rot_grid,
+        sigma,
+        hidden,
+        blocks,
+        trans_hidden,
+        rot_hidden
+    );
+    if a.lr.is_some() && a.lr_end.is_none() && c.schedule == Schedule::Constant {
+        c.lr_end = c.lr;
+    }
+    (c.pad, c.fraction, c.val_fraction, c.seed) = (a.pad, a.fraction, a.val_fraction, a.seed);
+    (c.layout, c.gripper, c.eval_every, c.quiet) = (a.layout, a.gripper, a.eval_every, a.quiet);
+    c.checkpoint = Some(actionmap_trainer::checkpoint::path_for(&a.output));
+    (c.checkpoint_every, c.resume) = (a.checkpoint_every, a.resume);
+    c
+}

@@ -1,0 +1,96 @@
+//! The head spec for a data set under a configuration: its action layout, exact q01 / q99
+//! per dimension over the training split, grids, widths.
+
+use actionmap_core::norm::quantile_sorted;
+use actionmap_core::{ActionLayout, AxisNorm, GripperMap, HeadSpec, InputMode};
+use actionmap_host::Dataset;
+
+use crate::config::FitConfig;
+use crate::error::TrainError;
+
+/// The layout of `ds`: explicit, else its metadata, else inferred from D.
+pub fn layout_of(ds: &Dataset, explicit: Option<ActionLayout>) -> Result<ActionLayout, TrainError> {
+    let found = match explicit {
+        Some(l) => Some(l),
+        None => ds.meta::<ActionLayout>("layout")?,
+    };
+    if let Some(l) = found {
+        if l.dim() != ds.d {
+            return Err(TrainError::Config(format!(
+                "{}: layout `{l}` has {} dimensions but `actions` has D = {}",
+                ds.path.display(),
+                l.dim(),
+                ds.d
+            )));
+        }
+        return Ok(l);
+    }
+    match ds.d {
+        7 => Ok(ActionLayout::XYZ_RPY_G),
+        4 => Ok(ActionLayout::XYZ_G),
+        3 => Ok("xyz".parse()?),
+        6 => Ok("xyz rpy".parse()?),
+        d => Err(TrainError::Config(format!(
+            "{}: cannot infer an action layout for D = {d}; pass --layout (e.g. \"xyz rpy g\")",
+            ds.path.display()
+        ))),
+    }
+}
+
+/// Exact per-dimension q01 / q99 over the given samples' action chunks.
+pub fn quantile_stats(ds: &Dataset, samples: &[usize]) -> Result<Vec<AxisNorm>, TrainError> {
+    let mut cols = vec![Vec::with_capacity(samples.len() * ds.t); ds.d];
+    for &i in samples {
+        for step in ds.actions_of(i).chunks_exact(ds.d) {
+            for (c, &v) in cols.iter_mut().zip(step) {
+                c.push(v);
+            }
+        }
+    }
+    cols.into_iter()
+        .map(|mut c| {
+            c.sort_by(f32::total_cmp);
+            let q01 = quantile_sorted(&c, 0.01).unwrap_or(-1.0);
+            let q99 = quantile_sorted(&c, 0.99).unwrap_or(1.0);
+            Ok(AxisNorm::new(q01, q99)?)
+        })
+        .collect()
+}
+
+/// The head spec for `ds` under `cfg`, with stats from `samples`.
+pub fn build_spec(
+    ds: &Dataset,
+    cfg: &FitConfig,
+    samples: &[usize],
+) -> Result<HeadSpec, TrainError> {
+    let layout = layout_of(ds, cfg.layout)?;
+    let gripper = match cfg.gripper {
+        Some(g) => g,
+        None => GripperMap {
+            open: ds.meta("gripper_open")?.unwrap_or(-1.0),
+            close: ds.meta("gripper_close")?.unwrap_or(1.0),
+        },
+    };
+    // The gripper's entry records its range only: the gripper is not normalized.
+    let mut b = HeadSpec::builder(cfg.kind, layout)
+        .norm(quantile_stats(ds, samples)?)
+        .trans_shape(cfg.trans_grid)
+        .sigma_trans(cfg.sigma)
+        .sigma_rot(cfg.sigma)
+        .gripper(gripper)
+        .chunk(ds.t)
+        .input(if ds.per_slot {
+            InputMode::PerSlot
+        } else {
+            InputMode::PerObservation
+        })
+        .input_dim(ds.h)
+        .widths(cfg.hidden, cfg.blocks, cfg.trans_hidden, cfg.rot_hidden);
+    if layout.rot().is_some() {
+        b = b.rot_shape(cfg.rot_grid);
+    }
+    if let Some(pad) = cfg.pad {
+        b = b.pad(pad);
+    }
+    Ok(b.build()?)
+}
