@@ -23,30 +23,28 @@ const PATIENCE: Duration = Duration::from_secs(20);
 
 /// A small head: `xyz g` per observation (H = 39, MetaWorld's state), or `xyz rpy g` per slot.
 pub fn spec(kind: HeadKind, per_slot: bool) -> HeadSpec {
-    let mut s = HeadSpec::example().unwrap();
-    s.kind = kind;
-    s.chunk = 3;
-    s.hidden = 16;
-    s.trans_grid = Grid3::cube(Axis::padded(0.2, 1).unwrap(), [8, 6, 4]).unwrap();
-    if per_slot {
-        s.input = InputMode::PerSlot;
-        s.in_dim = 12;
-        s.layout = ActionLayout::XYZ_RPY_G;
-        s.rot_grid = Some(Grid3::cube(Axis::new(-1.0, 1.0, 5).unwrap(), [5, 5, 5]).unwrap());
-        s.rot_hidden = 8;
+    let layout = if per_slot {
+        ActionLayout::XYZ_RPY_G
     } else {
-        s.input = InputMode::PerObservation;
-        s.in_dim = 39;
-    }
+        ActionLayout::XYZ_G
+    };
     // Non-trivial q01/q99 so that denormalization shows in the actions.
-    s.norm = (0..s.layout.dim())
-        .map(|d| AxisNorm::new(-0.5 - 0.1 * d as f32, 0.7 + 0.2 * d as f32).unwrap())
-        .collect();
-    if kind == HeadKind::Regression {
-        s.grip_bins = 0;
+    let norm = (0..layout.dim())
+        .map(|d| AxisNorm::new(-0.5 - 0.1 * d as f32, 0.7 + 0.2 * d as f32).unwrap());
+    let b = HeadSpec::builder(kind, layout)
+        .norm(norm)
+        .trans_shape([8, 6, 4])
+        .chunk(3);
+    if per_slot {
+        b.input(InputMode::PerSlot)
+            .input_dim(12)
+            .widths(16, 2, 12, 8)
+            .rot_grid(Grid3::cube(Axis::new(-1.0, 1.0, 5).unwrap(), [5, 5, 5]).unwrap())
+    } else {
+        b.input(InputMode::PerObservation).input_dim(39)
     }
-    s.validate().unwrap();
-    s
+    .build()
+    .unwrap()
 }
 
 /// Deterministic, varied parameters for `spec`.
