@@ -12,9 +12,12 @@ continues T-1 more steps for them; a chunk cut short by the 500-step limit repea
 label). Episodes that fail are dropped and
 the next seed is tried.
 
-Written tensors: `features` [N, 49] f32 (the raw observation and the MT10 one-hot, `mw.state`), `actions` [N, T, 4] f32,
-`task` [N] i32 (index in MT10), `episode` [N] i32 (unique over the file); metadata `layout`
-"xyz g", `gripper_open` -1, `gripper_close` 0.6 and the collection settings.
+Written tensors: `features` [N, H] f32 (`mw.Features`: the observation and the MT10 one-hot,
+H = 49, or with `--no-one-hot` the observation alone, H = 39; with `--standardize` each
+dimension standardized by the mean and std of all the collected samples), `actions`
+[N, T, 4] f32, `task` [N] i32 (index in MT10), `episode` [N] i32 (unique over the file);
+metadata `layout` "xyz g", `gripper_open` -1, `gripper_close` 0.6, the feature convention
+(`one_hot`, `feature_mean`, `feature_std`) and the collection settings.
 """
 
 from __future__ import annotations
@@ -37,19 +40,19 @@ class Episode:
 
     task: int
     seed: int
-    states: np.ndarray  # [L, 49] policy inputs (`mw.state`) at the sample steps
+    obs: np.ndarray  # [L, 39] observations at the sample steps
     chunks: np.ndarray  # [L, T, 4] clean label chunks
 
 
-def rollout(env: object, expert: object, task: int, seed: int, chunk: int, settle: int,
+def rollout(env: object, expert: object, seed: int, chunk: int, settle: int,
             noise: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray] | None:
-    """One noisy expert episode; `(states [L, 49], chunks [L, T, 4])` if it succeeds, else None."""
+    """One noisy expert episode; `(observations [L, 39], chunks [L, T, 4])` if it succeeds."""
     obs = mw.reset(env, seed)
     observations, labels = [], []
     success_at = None
     for step in range(mw.MAX_STEPS):
         a = mw.label(expert.get_action(obs))
-        observations.append(mw.state(obs, task))
+        observations.append(np.asarray(obs, np.float32))
         labels.append(a)
         executed = a.copy()
         executed[:3] = np.clip(a[:3] + rng.normal(0.0, noise, 3), -1.0, 1.0)
@@ -83,7 +86,7 @@ def collect_task(name: str, episodes: int, chunk: int, settle: int, noise: float
             raise RuntimeError(f"{name}: the noisy expert failed {failed} of "
                                f"{failed + len(kept)} episodes; lower --noise")
         rng = np.random.default_rng([noise_seed, task, seed])
-        got = rollout(env, expert, task, seed, chunk, settle, noise, rng)
+        got = rollout(env, expert, seed, chunk, settle, noise, rng)
         if got is None:
             failed += 1
         else:
@@ -92,16 +95,19 @@ def collect_task(name: str, episodes: int, chunk: int, settle: int, noise: float
     return kept, failed
 
 
-def write(path: Path, eps: list[Episode], meta: dict[str, str]) -> int:
+def write(path: Path, eps: list[Episode], one_hot: bool, standardize: bool,
+          meta: dict[str, str]) -> int:
     """Writes the episodes as a features file; returns the number of samples."""
-    features = np.concatenate([e.states for e in eps]).astype(np.float32)
+    raw = np.concatenate([np.stack([mw.state(o, e.task, one_hot) for o in e.obs]) for e in eps])
+    conv = mw.Features.fit(raw, one_hot) if standardize else mw.Features(one_hot)
+    features = np.stack([conv(o, e.task) for e in eps for o in e.obs]).astype(np.float32)
     actions = np.concatenate([e.chunks for e in eps]).astype(np.float32)
-    task = np.concatenate([np.full(len(e.states), e.task, np.int32) for e in eps])
-    episode = np.concatenate([np.full(len(e.states), i, np.int32) for i, e in enumerate(eps)])
+    task = np.concatenate([np.full(len(e.obs), e.task, np.int32) for e in eps])
+    episode = np.concatenate([np.full(len(e.obs), i, np.int32) for i, e in enumerate(eps)])
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
     save_file({"features": features, "actions": actions, "task": task, "episode": episode},
-              str(tmp), metadata=meta)
+              str(tmp), metadata={**meta, **conv.metadata()})
     tmp.replace(path)
     return len(features)
 
@@ -116,6 +122,10 @@ def main() -> None:
     p.add_argument("--noise", type=float, default=0.2, help="DART noise std on executed xyz")
     p.add_argument("--noise-seed", type=int, default=0, help="seed of the noise generator")
     p.add_argument("--first-seed", type=int, default=0, help="first layout seed of every task")
+    p.add_argument("--no-one-hot", action="store_true",
+                   help="features without the task id: the 39-D observation alone")
+    p.add_argument("--standardize", action="store_true",
+                   help="standardize each feature dimension (mean, std of the samples)")
     a = p.parse_args()
     if a.episodes < 1 or a.chunk < 1 or a.settle < 0 or a.noise < 0:
         p.error("--episodes and --chunk must be >= 1, --settle and --noise >= 0")
@@ -133,7 +143,10 @@ def main() -> None:
         "gripper_open": str(mw.GRIPPER_OPEN),
         "gripper_close": str(mw.GRIPPER_CLOSE),
         "source": "MetaWorld 3.1.1 scripted experts (metaworld.policies), MT10, goal-observable",
-        "features_are": "raw 39-D observation then the 10-D MT10 one-hot task id, float32",
+        "features_are": ("39-D observation" + ("" if a.no_one_hot else
+                         " then the 10-D MT10 one-hot task id") + ", float32"
+                         + (", standardized per dimension (feature_mean, feature_std)"
+                            if a.standardize else "")),
         "labels_are": "clean expert actions at the visited states t..t+T-1; xyz clipped to "
                       "[-1, 1]; gripper -1 open (expert <= 0) / 0.6 close (expert > 0)",
         "task_names": json.dumps({mw.MT10.index(n): n for n in tasks}),
@@ -146,7 +159,7 @@ def main() -> None:
         "failed_episodes": json.dumps(failed),
         "eval_seed_base": str(mw.EVAL_SEED_BASE),
     }
-    n = write(a.output, eps, meta)
+    n = write(a.output, eps, not a.no_one_hot, a.standardize, meta)
     dt = time.perf_counter() - t0
     print(json.dumps({"output": str(a.output), "samples": n, "episodes": len(eps),
                       "failed_episodes": failed, "seconds": round(dt, 1),

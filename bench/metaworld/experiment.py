@@ -46,7 +46,12 @@ class Config:
     fractions: list[float]
     seeds: list[int]
     eval_episodes: int
-    steps: int
+    steps: int  # the cap; the budget rule stops earlier
+    patience: int  # validations without improvement of the val MAE before the rule stops
+    eval_every: int  # steps between validations
+    curve_fractions: list[float]  # fractions whose runs write learning-curve snapshots
+    curve_steps: list[int]  # the snapshots' steps (multiples of eval_every)
+    decoders: bool  # also the decoder study on one heatmap head
     batch: int
     lr: float
     trans_grid: str
@@ -54,16 +59,22 @@ class Config:
     blocks: int
     trans_hidden: int
     sigma: float
+    layouts: str  # "eval": the evaluation seeds (tables); "dev": development seeds (ablations)
+    one_hot: bool  # the regime: features with the MT10 task one-hot, or the observation alone
+    standardize: bool  # features standardized per dimension (stats in the features file)
 
 
 FULL = Config(tasks=list(mw.MT10), demos=52, val_fraction=0.04, chunk=8, settle=0, execute=4,
               noise=0.2, fractions=[1.0, 0.5, 0.25, 0.1], seeds=[0, 1, 2], eval_episodes=50,
-              steps=6000, batch=32, lr=5e-4, trans_grid="24x24x12", hidden=256, blocks=2,
-              trans_hidden=128, sigma=0.1)
+              steps=16000, patience=8, eval_every=500, curve_fractions=[1.0, 0.1],
+              curve_steps=[1000, 2000, 4000, 8000, 16000], decoders=False, batch=32, lr=5e-4, trans_grid="24x24x12", hidden=256, blocks=2,
+              trans_hidden=128, sigma=0.1, layouts="eval", one_hot=True, standardize=False)
 QUICK = Config(tasks=["reach-v3", "drawer-close-v3", "button-press-topdown-v3"], demos=6,
                val_fraction=0.2, chunk=8, settle=0, execute=4, noise=0.2, fractions=[1.0, 0.5],
-               seeds=[0], eval_episodes=3, steps=100, batch=32, lr=5e-4, trans_grid="16x16x8",
-               hidden=64, blocks=1, trans_hidden=64, sigma=0.1)
+               seeds=[0], eval_episodes=3, steps=100, patience=2, eval_every=20,
+               curve_fractions=[1.0], curve_steps=[40, 100], decoders=True, batch=32, lr=5e-4, trans_grid="16x16x8",
+               hidden=64, blocks=1, trans_hidden=64, sigma=0.1, layouts="eval", one_hot=True,
+               standardize=False)
 
 
 def override(cfg: Config, items: list[str]) -> Config:
@@ -76,7 +87,11 @@ def override(cfg: Config, items: list[str]) -> Config:
                              f"{[f.name for f in fields(Config)]}")
         cur = getattr(cfg, key)
         try:
-            if isinstance(cur, list):
+            if isinstance(cur, bool):
+                if value not in ("true", "false"):
+                    raise ValueError(f"expected true or false, got {value!r}")
+                changes[key] = value == "true"
+            elif isinstance(cur, list):
                 changes[key] = [type(cur[0])(v) for v in value.split(",")]
             else:
                 changes[key] = type(cur)(value)
@@ -157,14 +172,16 @@ class Experiment:
     def collect(self) -> dict[str, Any]:
         c = self.cfg
         conf = {"tasks": c.tasks, "demos": c.demos, "chunk": c.chunk, "settle": c.settle,
-                "noise": c.noise}
+                "noise": c.noise, "one_hot": c.one_hot, "standardize": c.standardize}
+        flags = (["--no-one-hot"] if not c.one_hot else []) + (
+            ["--standardize"] if c.standardize else [])
 
         def run() -> dict[str, Any]:
             log = self.work / "logs" / "collect.log"
             secs = run_logged([sys.executable, str(HERE / "collect.py"), "-o", str(self.demos),
                                "--tasks", *c.tasks, "--episodes", str(c.demos),
                                "--chunk", str(c.chunk), "--settle", str(c.settle),
-                               "--noise", str(c.noise)], log)
+                               "--noise", str(c.noise), *flags], log)
             rec = json.loads(log.read_text().strip().splitlines()[-1])
             rec["wall_seconds"] = secs
             return rec
@@ -180,36 +197,52 @@ class Experiment:
                "--hidden", str(c.hidden), "--blocks", str(c.blocks),
                "--trans-hidden", str(c.trans_hidden), "--fraction", str(fraction),
                "--val-fraction", str(c.val_fraction), "--seed", str(seed), "--threads", "1",
-               "--checkpoint-every", "0", "--eval-every", str(c.steps), "--quiet"]
+               "--checkpoint-every", "0", "--quiet", "--patience", str(c.patience),
+               "--metric", "mae", "--eval-every", str(c.eval_every)]
+        if fraction in c.curve_fractions:
+            cmd += ["--save-at", ",".join(str(s) for s in c.curve_steps)]
+        summary = self.work / "heads" / f"{name}.summary.json"
         conf = {"cmd": cmd[3:], "demos": self.collect()["config"], "trainer": self.trainer_sha}
 
         def run() -> dict[str, Any]:
             log = self.work / "logs" / f"fit-{name}.log"
-            secs = run_logged(cmd, log)
+            secs = run_logged(cmd + ["--summary", str(summary)], log)
             rec = parse_fit(log.read_text(), log)
             m = re.search(r"\((\d+) parameters, (\d+) train / (\d+) val samples\)",
                           log.read_text())
             if m is None:
                 raise RuntimeError(f"{log}: no `(P parameters, N train / M val samples)` line")
-            rec.update(params=int(m.group(1)), train_samples=int(m.group(2)), seconds=secs)
+            rec.update(params=int(m.group(1)), train_samples=int(m.group(2)), seconds=secs,
+                       fit=json.loads(summary.read_text()))
             return rec
         rec = cached(self.work / "heads" / f"{name}.json", conf, run)
         rec.update(name=name, head=head, fraction=fraction, seed=seed, path=str(out))
         return rec
 
-    def evaluate(self, name: str, policy: str, decoder: str | None = None) -> dict[str, Any]:
+    def evaluate(self, name: str, policy: str, decoder: str | None = None,
+                 execute: int | None = None) -> dict[str, Any]:
         c = self.cfg
+        execute = c.execute if execute is None else execute
         tag = name if decoder is None else f"{name}-{decoder.replace(':', '_')}"
+        tag += f"-x{execute}"
         cmd = [sys.executable, str(HERE / "evaluate.py"), "--policy", policy,
                "--tasks", *c.tasks, "--episodes", str(c.eval_episodes),
-               "--execute", str(c.execute), "--trainer", str(self.trainer),
+               "--execute", str(execute), "--layouts", c.layouts, "--trainer", str(self.trainer),
+               "--demos", str(self.demos),
                "--server-log", str(self.work / "logs" / f"serve-{tag}.log")]
         if decoder is not None:
             cmd += ["--decoder", decoder]
         out = self.work / "evals" / f"{tag}.json"
         stamp = policy
         if policy.startswith("head:"):
-            stamp = json.loads((Path(policy[5:]).with_suffix(".json")).read_text())["config"]
+            # A snapshot `NAME.stepN.amap` belongs to the training record `NAME.json`.
+            head = Path(policy[5:])
+            stem, _, step = head.stem.partition(".step")
+            stamp = {"fit": json.loads(head.with_name(f"{stem}.json").read_text())["config"],
+                     "step": step}
+        elif policy.startswith("nearest:"):
+            split = Path(policy[len("nearest:"):])
+            stamp = {"demos": self.collect()["config"], "episodes": split.read_text()}
         conf = {"cmd": cmd[2:], "policy": stamp}
 
         def run() -> dict[str, Any]:
@@ -219,8 +252,21 @@ class Experiment:
             tmp.unlink()
             return rec
         rec = cached(out, conf, run)
-        rec.update(name=name, decoder=decoder)
+        rec.update(name=name, decoder=decoder, execute=execute)
         return rec
+
+    def split_file(self, fraction: float, seed: int, heads: list[dict[str, Any]]) -> Path:
+        """The training episodes of (fraction, seed) as JSON, for the 1-NN policy; both heads
+        of that cell must have trained on exactly them."""
+        cell = [h for h in heads if (h["fraction"], h["seed"]) == (fraction, seed)]
+        eps = {json.dumps(h["fit"]["train_episodes"]) for h in cell}
+        if len(eps) != 1:
+            raise RuntimeError(f"fraction {fraction:g} seed {seed}: the heads trained on "
+                               "different episodes; the comparison would not be paired")
+        path = self.work / "splits" / f"f{fraction:g}-s{seed}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(eps.pop())
+        return path
 
     def run(self) -> dict[str, Any]:
         c = self.cfg
@@ -228,25 +274,37 @@ class Experiment:
         collected = self.collect()
         print(f"collected {collected['samples']} samples ({collected['episodes']} episodes) "
               f"in {collected['wall_seconds']:.0f} s", flush=True)
-        jobs = [(h, f, s) for f in c.fractions for s in c.seeds for h in ("heatmap", "l1")]
+        t_collect = time.perf_counter() - t0
+        # The longest trainings first, so that the two workers finish together.
+        jobs = [(h, f, s) for h in ("heatmap", "l1") for f in c.fractions for s in c.seeds]
         with ThreadPoolExecutor(self.workers) as pool:
             heads = list(pool.map(lambda j: self._say(self.train(*j)), jobs))
-            t_train = time.perf_counter() - t0
-            main = self._first(heads, "heatmap", c.fractions[0], c.seeds[0])
-            # The eleven decoders of the ablation, in the order the trainer's table lists them;
-            # the head's default decoder is already evaluated with the other heads.
-            decoders = list(main["val_mae"])
-            default = default_decoder(self.trainer, Path(main["path"]))
+            t_train = time.perf_counter() - t0 - t_collect
             evals: list[tuple[str, str, str | None]] = [
                 ("expert", "expert", None), ("expert-labels", "expert-labels", None),
                 ("zero", "zero", None)]
             evals += [(h["name"], f"head:{h['path']}", None) for h in heads]
-            evals += [(main["name"], f"head:{main['path']}", d) for d in decoders if d != default]
+            evals += [(f"nearest-f{f:g}-s{s}", f"nearest:{self.split_file(f, s, heads)}", None)
+                      for f in c.fractions for s in c.seeds]
+            evals += [(f"{h['name']}@{snap['step']}", f"head:{snap['path']}", None)
+                      for h in heads for snap in h["fit"]["snapshots"]]
+            main = self._first(heads, "heatmap", c.fractions[0], c.seeds[0])
+            decoders: list[str] = []
+            default = default_decoder(self.trainer, Path(main["path"]))
+            if c.decoders:
+                # The eleven decoders of the ablation, in the order the trainer's table lists
+                # them; the head's default decoder is already evaluated with the other heads.
+                decoders = list(main["val_mae"])
+                evals += [(main["name"], f"head:{main['path']}", d)
+                          for d in decoders if d != default]
             results = list(pool.map(lambda e: self._say(self.evaluate(*e)), evals))
+        total = time.perf_counter() - t0
         return {"config": asdict(c), "collect": collected, "heads": heads, "evals": results,
                 "decoder_head": main["name"], "decoders": decoders, "default_decoder": default,
-                "train_seconds": t_train, "total_seconds": time.perf_counter() - t0,
-                "machine": machine(), "versions": versions(), "trainer_sha256": self.trainer_sha}
+                "collect_seconds": t_collect, "train_seconds": t_train,
+                "eval_seconds": total - t_collect - t_train, "total_seconds": total,
+                "load_average": os.getloadavg(), "machine": machine(), "versions": versions(),
+                "trainer_sha256": self.trainer_sha}
 
     @staticmethod
     def _first(heads: list[dict[str, Any]], head: str, fraction: float, seed: int
@@ -295,14 +353,35 @@ def check_quick(res: dict[str, Any]) -> None:
         raise RuntimeError("the zero policy succeeds: success detection is broken")
     if len(res["heads"]) != 2 * len(res["config"]["fractions"]) * len(res["config"]["seeds"]):
         raise RuntimeError("not every (head, fraction, seed) was trained")
+    c = res["config"]
+    for h in res["heads"]:
+        fit = h["fit"]
+        if not 0 < fit["kept_step"] <= fit["steps"] <= c["steps"] or not fit["validations"]:
+            raise RuntimeError(f"{h['name']}: the budget rule's summary is inconsistent: {fit}")
+        want = [s for s in c["curve_steps"] if s <= fit["steps"]] \
+            if h["fraction"] in c["curve_fractions"] else []
+        if [s["step"] for s in fit["snapshots"]] != want:
+            raise RuntimeError(f"{h['name']}: snapshots {fit['snapshots']}, expected steps {want}")
+        if any((f"{h['name']}@{s}", None) not in by for s in want):
+            raise RuntimeError(f"{h['name']}: a learning-curve snapshot was not evaluated")
+    for f in c["fractions"]:
+        for s in c["seeds"]:
+            if (f"nearest-f{f:g}-s{s}", None) not in by:
+                raise RuntimeError(f"no 1-NN evaluation at fraction {f:g} seed {s}")
     for e in res["evals"]:
         if not 0.0 <= e["mean"] <= 1.0 or e["env_steps"] <= 0:
             raise RuntimeError(f"evaluation {e['name']} {e['decoder']}: bad result {e['mean']}")
 
 
+REGIMES = {"onehot": True, "state": False}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="a few tasks, demos, steps, episodes")
+    p.add_argument("--regimes", default="onehot,state",
+                   help="comma-separated: onehot (features with the MT10 one-hot), state "
+                        "(the observation alone); each runs into WORK/REGIME")
     p.add_argument("--work", type=Path, help="work folder (default target/metaworld/full|quick)")
     p.add_argument("--out", type=Path, help="RESULTS.md and charts (default: this folder; "
                                             "quick: the work folder)")
@@ -312,7 +391,11 @@ def main() -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a Config field, e.g. steps=6000, seeds=0,1 (lists: commas)")
     a = p.parse_args()
-    cfg = override(QUICK if a.quick else FULL, a.set)
+    regimes = a.regimes.split(",")
+    unknown = [r for r in regimes if r not in REGIMES]
+    if unknown or not regimes:
+        raise SystemExit(f"--regimes {a.regimes!r}: choose from {list(REGIMES)}")
+    base = override(QUICK if a.quick else FULL, a.set)
     if not a.trainer.is_file():
         raise SystemExit(f"{a.trainer}: no trainer binary; `cargo build --release -p "
                          "actionmap-cli --bin trainer` first")
@@ -320,13 +403,18 @@ def main() -> None:
     out = a.out or (work if a.quick else HERE)
     if a.fresh and work.exists():
         shutil.rmtree(work)
-    res = Experiment(cfg, work, a.trainer, a.workers).run()
-    (work / "results.json").write_text(json.dumps(res, indent=1))
-    report.write(res, out)
-    print(f"wrote {work / 'results.json'}, {out / 'RESULTS.md'} and charts in "
-          f"{res['total_seconds'] / 60:.1f} min", flush=True)
+    results = []
+    for r in regimes:
+        cfg = replace(base, one_hot=REGIMES[r])
+        res = Experiment(cfg, work / r, a.trainer, a.workers).run()
+        (work / r / "results.json").write_text(json.dumps(res, indent=1))
+        print(f"regime {r}: {res['total_seconds'] / 60:.1f} min", flush=True)
+        results.append(res)
+    report.write(results, out)
+    print(f"wrote {out / 'RESULTS.md'} and charts", flush=True)
     if a.quick:
-        check_quick(res)
+        for res in results:
+            check_quick(res)
         print("quick mode: all checks passed")
 
 

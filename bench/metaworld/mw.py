@@ -6,10 +6,12 @@ Conventions (documented in RESULTS.md and README.md of this folder):
 - Layouts: the goal-observable env classes with `_freeze_rand_vec = False` and
   `seeded_rand_vec = True`, so `env.seed(s); env.reset()` gives a fresh, reproducible layout
   per seed `s`. Demonstration seeds are `[0, EVAL_SEED_BASE)`, evaluation seeds start at
-  `EVAL_SEED_BASE`: the two sets never overlap.
-- Policy input (the feature): the 39-D observation followed by the 10-D MT10 one-hot task id,
-  float32, 49-D: MetaWorld's MT10 convention (`metaworld.wrappers.OneHotWrapper`). Without it
-  reach / push / pick-place share one observation layout and the task is ambiguous.
+  `EVAL_SEED_BASE`, the ablations' development seeds at `DEV_SEED_BASE`: the sets never overlap.
+- Policy input (the feature, `Features`): the 39-D observation followed by the 10-D MT10 one-hot
+  task id, float32, 49-D: MetaWorld's MT10 convention (`metaworld.wrappers.OneHotWrapper`);
+  or, in the no-one-hot regime, the 39-D observation alone (reach / push / pick-place then share
+  one observation layout and the task is ambiguous). Optionally standardized per dimension
+  with the demonstrations' mean and std (stored in the features file's metadata).
 - Labels: xyz clipped to [-1, 1] (the env clips anyway), gripper binarized to
   `GRIPPER_OPEN` (-1) when the expert's effort is <= 0 (it emits 0.0 or -1.0) and to
   `GRIPPER_CLOSE` (0.6) when it is > 0 (it emits 0.6 or 1.0). Closing with 0.6 rather than 1.0
@@ -18,7 +20,10 @@ Conventions (documented in RESULTS.md and README.md of this folder):
 
 from __future__ import annotations
 
+import json
 import warnings
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -36,12 +41,14 @@ MT10: tuple[str, ...] = (
     "window-close-v3",
 )
 OBS_DIM = 39
-STATE_DIM = OBS_DIM + len(MT10)
 ACTION_DIM = 4
 MAX_STEPS = 500
 GRIPPER_OPEN = -1.0
 GRIPPER_CLOSE = 0.6
 EVAL_SEED_BASE = 1_000_000
+# Layouts for the investigations (ablations) only, disjoint from both sets above: what the
+# recipe is chosen on, so that the evaluation seeds never choose anything.
+DEV_SEED_BASE = 2_000_000
 
 
 def check_tasks(names: list[str]) -> list[str]:
@@ -79,18 +86,57 @@ def make_expert(name: str) -> Any:
     return ENV_POLICY_MAP[name]()
 
 
-def state(obs: np.ndarray, task: int) -> np.ndarray:
-    """The policy input: observation then the MT10 one-hot of task index `task`, float32."""
-    one_hot = np.zeros(len(MT10), np.float32)
-    one_hot[task] = 1.0
-    return np.concatenate([np.asarray(obs, np.float32), one_hot])
+def state(obs: np.ndarray, task: int, one_hot: bool = True) -> np.ndarray:
+    """The raw policy input: the observation, then (if `one_hot`) the MT10 one-hot of `task`."""
+    o = np.asarray(obs, np.float32)
+    if not one_hot:
+        return o
+    code = np.zeros(len(MT10), np.float32)
+    code[task] = 1.0
+    return np.concatenate([o, code])
 
 
-def split_state(s: np.ndarray) -> tuple[np.ndarray, str]:
-    """Inverse of `state`: the observation (float64) and the task name."""
-    if s.shape != (STATE_DIM,):
-        raise ValueError(f"state has shape {s.shape}, expected ({STATE_DIM},)")
-    return s[:OBS_DIM].astype(np.float64), MT10[int(np.argmax(s[OBS_DIM:]))]
+@dataclass(frozen=True)
+class Features:
+    """How an observation becomes the feature a learned policy sees (one convention per file)."""
+
+    one_hot: bool = True
+    mean: np.ndarray | None = None  # per-dimension standardization, None: raw
+    std: np.ndarray | None = None
+
+    def __call__(self, obs: np.ndarray, task: int) -> np.ndarray:
+        x = state(obs, task, self.one_hot)
+        if self.mean is None or self.std is None:
+            return x
+        return ((x - self.mean) / self.std).astype(np.float32)
+
+    @staticmethod
+    def fit(raw: np.ndarray, one_hot: bool) -> Features:
+        """Standardization by `raw`'s per-dimension mean and std (constant dimensions: std 1)."""
+        std = raw.std(axis=0)
+        return Features(one_hot, raw.mean(axis=0).astype(np.float32),
+                        np.where(std > 1e-6, std, 1.0).astype(np.float32))
+
+    def metadata(self) -> dict[str, str]:
+        """The features file metadata that records this convention."""
+        meta = {"one_hot": json.dumps(self.one_hot)}
+        if self.mean is not None and self.std is not None:
+            meta["feature_mean"] = json.dumps([float(v) for v in self.mean])
+            meta["feature_std"] = json.dumps([float(v) for v in self.std])
+        return meta
+
+    @staticmethod
+    def of_file(path: Path) -> Features:
+        """The convention a features file was written with (`collect.py` records it)."""
+        from safetensors import safe_open
+
+        with safe_open(str(path), "np") as f:
+            meta = f.metadata() or {}
+        one_hot = json.loads(meta.get("one_hot", "true"))
+        if "feature_mean" not in meta:
+            return Features(one_hot)
+        return Features(one_hot, np.array(json.loads(meta["feature_mean"]), np.float32),
+                        np.array(json.loads(meta["feature_std"]), np.float32))
 
 
 def label(raw: np.ndarray) -> np.ndarray:

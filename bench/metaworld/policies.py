@@ -1,8 +1,13 @@
-"""Policies the evaluator can query: a state (`mw.state`, 49-D) in, an action chunk [T, 4] out.
+"""Policies the evaluator can query: an observation (39-D) and the task id in, an action chunk
+[T, 4] out. Learned policies see only the feature `mw.Features` makes of the observation (the
+task id only through the one-hot, and not at all in the no-one-hot regime); the scripted
+expert reads the task to pick its script.
 
 - `ExpertPolicy`: MetaWorld's scripted expert, raw (`labels=False`) or as the training labels
   (`labels=True`: clipped, gripper binarized), one action per query.
 - `ZeroPolicy`: the trivial policy, holds still with the gripper open.
+- `NearestPolicy`: 1-nearest-neighbour lookup over training features: the label chunk of the
+  closest training sample (Euclidean, in the feature space the heads see).
 - `RemotePolicy`: a policy server spoken to with openpi's websocket client.
 - `Server`: starts `trainer serve HEAD` on a free port and stops it (SIGTERM) on exit.
 """
@@ -23,10 +28,10 @@ import mw
 
 
 class Policy(Protocol):
-    """Maps one state to a chunk of actions."""
+    """Maps one observation to a chunk of actions."""
 
-    def infer(self, state: np.ndarray) -> np.ndarray:
-        """The action chunk [T, 4] (T >= 1) for `state` [49]."""
+    def infer(self, obs: np.ndarray, task: int) -> np.ndarray:
+        """The action chunk [T, 4] (T >= 1) for observation `obs` [39] of MT10 task `task`."""
         ...
 
 
@@ -37,32 +42,53 @@ class ExpertPolicy:
         self.labels = labels
         self.experts: dict[str, Any] = {}
 
-    def infer(self, state: np.ndarray) -> np.ndarray:
-        obs, task = mw.split_state(state)
+    def infer(self, obs: np.ndarray, task: int) -> np.ndarray:
         if task not in self.experts:
-            self.experts[task] = mw.make_expert(task)
-        raw = self.experts[task].get_action(obs)
+            self.experts[task] = mw.make_expert(mw.MT10[task])
+        raw = self.experts[task].get_action(np.asarray(obs, np.float64))
         return (mw.label(raw) if self.labels else np.asarray(raw, np.float32))[None]
 
 
 class ZeroPolicy:
     """Zero xyz motion, gripper open."""
 
-    def infer(self, state: np.ndarray) -> np.ndarray:
+    def infer(self, obs: np.ndarray, task: int) -> np.ndarray:
         return np.array([[0.0, 0.0, 0.0, mw.GRIPPER_OPEN]], np.float32)
 
 
-class RemotePolicy:
-    """A policy behind openpi's websocket protocol; the state goes under `key`."""
+class NearestPolicy:
+    """The label chunk of the nearest training feature (a lookup table: the heads' floor)."""
 
-    def __init__(self, host: str, port: int, key: str = "state") -> None:
+    def __init__(self, demos: Path, episodes: list[int]) -> None:
+        from safetensors.numpy import load_file
+
+        t = load_file(str(demos))
+        keep = np.isin(t["episode"], np.asarray(episodes))
+        if not keep.any():
+            raise ValueError(f"{demos}: none of the episodes {episodes[:5]}... is in the file")
+        self.x = t["features"][keep].astype(np.float32)
+        self.sq = np.einsum("ij,ij->i", self.x, self.x)
+        self.chunks = t["actions"][keep]
+        self.features = mw.Features.of_file(demos)
+
+    def infer(self, obs: np.ndarray, task: int) -> np.ndarray:
+        f = self.features(obs, task)
+        # |x - f|^2 up to the constant |f|^2: one matrix-vector product per query.
+        return self.chunks[int(np.argmin(self.sq - 2.0 * (self.x @ f)))]
+
+
+class RemotePolicy:
+    """A policy behind openpi's websocket protocol; the feature goes under `key`."""
+
+    def __init__(self, host: str, port: int, features: mw.Features, key: str = "state") -> None:
         from openpi_client.websocket_client_policy import WebsocketClientPolicy
 
         self.client = WebsocketClientPolicy(host, port)
-        self.key = key
+        self.features, self.key = features, key
 
-    def infer(self, state: np.ndarray) -> np.ndarray:
-        return np.asarray(self.client.infer({self.key: state.astype(np.float32)})["actions"])
+    def infer(self, obs: np.ndarray, task: int) -> np.ndarray:
+        state = self.features(obs, task)
+        return np.asarray(self.client.infer({self.key: state})["actions"])
 
 
 _SERVING = re.compile(r"serving .* on ws://([^:\s]+):(\d+)")
