@@ -1,12 +1,16 @@
-"""The MetaWorld MT10 experiment: heatmap head vs L1 head, data efficiency, decoders, sanity rows.
+"""The MetaWorld MT10 experiment: heatmap head vs L1 head vs 1-NN, in two regimes, closed loop.
 
-Steps: collect the demonstrations (`collect.py`); train every (head, fraction, seed) with the
-same features, steps, batch and optimizer (`trainer fit`); evaluate each head closed loop
-through `trainer serve` (`evaluate.py`), the eleven decoders on one heatmap head, and the expert
-and trivial policies; write `results.json` and the report (`report.py`). At most `--workers`
-jobs run at once (trainings get `--threads 1` each). A job whose record exists with the same
-configuration (trainer binary included) is not redone (`--fresh` discards them), so an
-interrupted run resumes. The trainer binary is copied into the work folder first.
+Per regime (`onehot`: features with the MT10 task one-hot; `state`: the observation alone):
+collect the demonstrations (`collect.py`); train every (head, fraction, seed) under the budget
+rule (`trainer fit --patience P --eval-every E --steps CAP`: stop once the validation MAE has
+not improved for P validations, keep the best weights), the runs at `curve_fractions` also
+writing `--save-at` snapshots; evaluate closed loop through `trainer serve` (`evaluate.py`)
+the kept heads, the snapshots (learning curves), the 1-NN lookup over each (fraction, seed)'s
+training episodes, and the expert and trivial policies; write `WORK/REGIME/results.json`, then
+the report of all regimes (`report.py`). At most `--workers` jobs run at once (trainings get
+`--threads 1` each). A job whose record exists with the same configuration (trainer binary
+included) is not redone (`--fresh` discards them), so an interrupted run resumes job by job.
+The trainer binary is copied into each work folder first.
 """
 
 from __future__ import annotations
@@ -66,8 +70,8 @@ class Config:
 
 FULL = Config(tasks=list(mw.MT10), demos=52, val_fraction=0.04, chunk=8, settle=0, execute=4,
               noise=0.2, fractions=[1.0, 0.5, 0.25, 0.1], seeds=[0, 1, 2], eval_episodes=50,
-              steps=16000, patience=8, eval_every=500, curve_fractions=[1.0, 0.1],
-              curve_steps=[1000, 2000, 4000, 8000, 16000], decoders=False, batch=32, lr=5e-4, trans_grid="24x24x12", hidden=256, blocks=2,
+              steps=12000, patience=6, eval_every=500, curve_fractions=[1.0, 0.1],
+              curve_steps=[1000, 3000, 6000, 12000], decoders=False, batch=32, lr=5e-4, trans_grid="24x24x12", hidden=256, blocks=2,
               trans_hidden=128, sigma=0.1, layouts="eval", one_hot=True, standardize=False)
 QUICK = Config(tasks=["reach-v3", "drawer-close-v3", "button-press-topdown-v3"], demos=6,
                val_fraction=0.2, chunk=8, settle=0, execute=4, noise=0.2, fractions=[1.0, 0.5],

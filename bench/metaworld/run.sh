@@ -2,12 +2,14 @@
 # The MetaWorld MT10 experiment, end to end: venv (pinned, target/metaworld-venv), trainer build,
 # demonstrations, training, closed-loop evaluation through `trainer serve`, RESULTS.md + charts.
 #
-#   bash bench/metaworld/run.sh            # full run (~90 min budget on 2 cores), writes
-#                                          # bench/metaworld/RESULTS.md and *.png
-#   bash bench/metaworld/run.sh --quick    # CI smoke (3 tasks, few demos/steps/episodes);
-#                                          # outputs in target/metaworld/quick/, exit != 0 on failure
+#   bash bench/metaworld/run.sh            # full run, both regimes (budget: 150 min each on
+#                                          # 2 cores), writes bench/metaworld/RESULTS.md and *.png
+#   bash bench/metaworld/run.sh --quick    # CI smoke (3 tasks, few demos/steps/episodes, both
+#                                          # regimes); outputs in target/metaworld/quick/, exit != 0
+#                                          # on failure
 #
-# Further arguments go to experiment.py (--fresh, --workers N, --set KEY=VALUE, --work DIR, --out DIR).
+# Further arguments go to experiment.py (--regimes onehot,state, --fresh, --workers N,
+# --set KEY=VALUE, --work DIR, --out DIR).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/../.."
 VENV=target/metaworld-venv

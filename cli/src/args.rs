@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use actionmap_core::spec::HeadKind;
 use actionmap_core::{ActionLayout, Decoder, GripperMap};
 use actionmap_trainer::optim::Schedule;
+use actionmap_trainer::stopping::Metric;
 use actionmap_trainer::FitConfig;
 use clap::{Parser, Subcommand, ValueEnum};
 
@@ -43,6 +44,19 @@ pub enum Preset {
     Oft,
     /// The pi0.5 recipe: trunk 1024, 64^3 / 48^3 grids, sigma 0.15, cosine 5e-5 -> 3e-5.
     Pi05,
+    /// The MetaWorld benchmark's recipe (bench/metaworld): trunk 256, branch 128, 24x24x12
+    /// grid, the budget rule (--patience 6 every 500 steps, at most 12000 steps). The default
+    /// without FEATURES (the bundled MetaWorld demonstrations).
+    Metaworld,
+}
+
+/// The validation metric of the budget rule.
+#[derive(Clone, Copy, ValueEnum)]
+pub enum MetricArg {
+    /// The decoded translation (and rotation) actions' mean absolute error, robot units.
+    Mae,
+    /// The head's own objective (soft CE, or L1 for the baseline).
+    Loss,
 }
 
 #[derive(clap::Args)]
@@ -55,9 +69,10 @@ pub struct FitArgs {
     /// Head to train.
     #[arg(long, value_enum, default_value = "heatmap")]
     pub head: HeadArg,
-    /// Size and recipe preset; the flags below override it.
-    #[arg(long, value_enum, default_value = "cpu")]
-    pub preset: Preset,
+    /// Size and recipe preset; the flags below override it (default: cpu, or metaworld
+    /// without FEATURES).
+    #[arg(long, value_enum)]
+    pub preset: Option<Preset>,
     #[arg(long)]
     pub steps: Option<usize>,
     #[arg(long)]
@@ -111,9 +126,9 @@ pub struct FitArgs {
     /// Gripper command values "OPEN,CLOSE" (default: metadata, else -1,1).
     #[arg(long, value_parser = parse_gripper)]
     pub gripper: Option<GripperMap>,
-    /// Validate every N steps.
-    #[arg(long, default_value_t = 100)]
-    pub eval_every: usize,
+    /// Validate every N steps (default 100; the metaworld preset 500).
+    #[arg(long)]
+    pub eval_every: Option<usize>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -123,6 +138,21 @@ pub struct FitArgs {
     /// Resume from HEAD.ckpt if it exists (same data and flags give the same loss curve).
     #[arg(long)]
     pub resume: bool,
+    /// The budget rule: stop once the validation metric has not improved for N validations
+    /// (one every --eval-every steps) and keep the best weights; --steps is then the cap
+    /// (default 0: train all --steps, keep the last weights; the metaworld preset 6).
+    #[arg(long)]
+    pub patience: Option<usize>,
+    /// The validation metric --patience watches.
+    #[arg(long, value_enum, default_value = "mae")]
+    pub metric: MetricArg,
+    /// Also write the weights after these steps (multiples of --eval-every), e.g. 1000,3000:
+    /// HEAD.step1000.amap ... (learning curves from one run).
+    #[arg(long, value_delimiter = ',')]
+    pub save_at: Vec<usize>,
+    /// Write the fit's summary as JSON: kept step and why, every validation, the split's episodes.
+    #[arg(long)]
+    pub summary: Option<PathBuf>,
 }
 
 #[derive(Subcommand)]
@@ -256,8 +286,17 @@ pub fn parse_gripper(s: &str) -> Result<GripperMap, String> {
 /// The training configuration `a` asks for: the preset, then every flag given.
 pub fn config(a: &FitArgs) -> FitConfig {
     let mut c = FitConfig::default();
-    match a.preset {
+    let preset = a.preset.unwrap_or(if a.features.is_some() {
+        Preset::Cpu
+    } else {
+        Preset::Metaworld
+    });
+    match preset {
         Preset::Cpu => {}
+        Preset::Metaworld => {
+            (c.hidden, c.trans_hidden, c.trans_grid) = (256, 128, [24, 24, 12]);
+            (c.steps, c.patience, c.eval_every) = (12000, 6, 500);
+        }
         Preset::Oft => {
             (c.hidden, c.trans_hidden, c.rot_hidden, c.batch) = (4096, 1024, 512, 64);
         }
@@ -289,14 +328,21 @@ pub fn config(a: &FitArgs) -> FitConfig {
         hidden,
         blocks,
         trans_hidden,
-        rot_hidden
+        rot_hidden,
+        patience,
+        eval_every
     );
     if a.lr.is_some() && a.lr_end.is_none() && c.schedule == Schedule::Constant {
         c.lr_end = c.lr;
     }
     (c.pad, c.fraction, c.val_fraction, c.seed) = (a.pad, a.fraction, a.val_fraction, a.seed);
-    (c.layout, c.gripper, c.eval_every, c.quiet) = (a.layout, a.gripper, a.eval_every, a.quiet);
+    (c.layout, c.gripper, c.quiet) = (a.layout, a.gripper, a.quiet);
     c.checkpoint = Some(actionmap_trainer::checkpoint::path_for(&a.output));
     (c.checkpoint_every, c.resume) = (a.checkpoint_every, a.resume);
+    c.metric = match a.metric {
+        MetricArg::Mae => Metric::Mae,
+        MetricArg::Loss => Metric::Loss,
+    };
+    (c.save_at, c.snapshot) = (a.save_at.clone(), Some(a.output.clone()));
     c
 }

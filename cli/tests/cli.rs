@@ -347,11 +347,25 @@ fn errors_are_messages_not_panics() {
 fn fit_without_features_trains_on_the_bundled_metaworld_demonstrations() {
     let dir = tempfile::tempdir().unwrap();
     let head = s(&dir.path().join("bundled.amap"));
-    let mut args = vec!["fit", "-o", &head, "--trans-grid", "8x8x4", "--steps", "2"];
-    args.extend(TINY.iter().skip(4));
-    let out = ok(&args);
+    // Small overrides for speed; --trans-hidden and the budget rule come from the metaworld
+    // preset the bundled set implies.
+    let out = ok(&[
+        "fit",
+        "-o",
+        &head,
+        "--steps",
+        "2",
+        "--quiet",
+        "--trans-grid",
+        "8x8x4",
+        "--hidden",
+        "16",
+        "--blocks",
+        "1",
+    ]);
     let err = text(&out.stderr);
     assert!(err.contains("bundled MetaWorld MT10"), "{err}");
+    assert!(err.contains("kept step 2 of 2"), "{err}");
     assert!(err.contains("metaworld-mt10.safetensors"), "{err}");
     assert!(text(&out.stdout).contains("| decoder |"));
     let out = ok(&["inspect", &head, "--json"]);
@@ -360,4 +374,51 @@ fn fit_without_features_trains_on_the_bundled_metaworld_demonstrations() {
     assert_eq!(v["layout"], "xyz g");
     assert_eq!(v["in_dim"], 49);
     assert_eq!(v["chunk"], 8);
+    assert_eq!(v["trans_hidden"], 128, "{v}");
+}
+
+#[test]
+fn fit_with_patience_says_which_step_it_kept_and_writes_the_summary_and_snapshots() {
+    let dir = tempfile::tempdir().unwrap();
+    let feats = features(&dir, "reach.safetensors", 16);
+    let head = s(&dir.path().join("head.amap"));
+    let summary = s(&dir.path().join("head.summary.json"));
+    let mut args = vec!["fit", &feats, "-o", &head, "--val-fraction", "0.3"];
+    // TINY without its `--steps 5`: the cap here is 400.
+    args.extend(TINY.iter().filter(|&&a| a != "--steps" && a != "5"));
+    args.extend([
+        "--steps",
+        "400",
+        "--eval-every",
+        "5",
+        "--patience",
+        "2",
+        "--lr",
+        "0.003",
+        "--save-at",
+        "5,10",
+        "--summary",
+        &summary,
+    ]);
+    let err = text(&ok(&args).stderr);
+    let line = err
+        .lines()
+        .find(|l| l.starts_with("kept step "))
+        .unwrap_or_default();
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
+    let kept = json["kept_step"].as_u64().unwrap();
+    assert!(line.starts_with(&format!("kept step {kept} of ")), "{err}");
+    assert!(line.contains("validation MAE"), "{line}");
+    assert_eq!(json["best"]["step"].as_u64(), Some(kept));
+    assert!(json["validations"].as_array().unwrap().len() >= 2);
+    assert!(!json["train_episodes"].as_array().unwrap().is_empty());
+    assert!(!json["val_episodes"].as_array().unwrap().is_empty());
+    for step in [5, 10] {
+        assert!(dir.path().join(format!("head.step{step}.amap")).exists());
+    }
+    let mut bad = vec!["fit", &feats, "-o", &head];
+    bad.extend(TINY);
+    bad.extend(["--eval-every", "5", "--save-at", "7"]);
+    fails(&bad, &["--save-at step 7", "--eval-every 5"]);
 }

@@ -1,15 +1,17 @@
 //! Training throughput: seconds per step, achieved GFLOP/s against faer's GEMM rate measured in
 //! the same process, and peak RSS against parameters + optimizer state + activations.
 //!
-//! `cargo run --release -p actionmap-trainer --example throughput -- cpu|oft [steps]`
-//! (`bash bench/train.sh` runs both and prints the table).
+//! `cargo run --release -p actionmap-trainer --example throughput -- cpu|oft|small [steps]`
+//! (`bash bench/train.sh` runs them and prints the table). `small` is the MetaWorld benchmark's
+//! head: 49-D per-observation input, trunk 256, 24x24x12 grid, xyz + gripper, batch 32, meant
+//! to run on one thread (`RAYON_NUM_THREADS=1`, so the GEMM peer is single-threaded too).
 
 use std::time::Instant;
 
 use actionmap_core::grid::preset;
 use actionmap_core::spec::HeadKind;
 use actionmap_core::synth::Rng;
-use actionmap_core::{ActionLayout, HeadSpec};
+use actionmap_core::{ActionLayout, HeadSpec, InputMode};
 use actionmap_trainer::gemm::{gemm, M};
 use actionmap_trainer::model::{Batch, Cache, Model};
 use actionmap_trainer::optim::AdamW;
@@ -48,25 +50,43 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     let which = args.get(1).map_or("cpu", String::as_str);
     let steps: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(5);
-    // cpu: the trainer's default widths; oft: the published head with a 1024-wide input.
+    // cpu: the trainer's default widths; oft: the published head with a 1024-wide input;
+    // small: the MetaWorld benchmark's head.
     let (h, hidden, th, rh, batch) = match which {
         "oft" => (1024, 4096, 1024, 512, 64),
+        "small" => (49, 256, 128, 0, 32),
         _ => (1024, 512, 256, 128, 64),
     };
+    let small = which == "small";
     let p = preset::LIBERO_OFT;
+    let trans = if small { [24, 24, 12] } else { p.trans };
+    let layout = if small {
+        ActionLayout::XYZ_G
+    } else {
+        ActionLayout::XYZ_RPY_G
+    };
+    let d = layout.dim();
     let t = 8;
-    let spec = HeadSpec::builder(HeadKind::Heatmap, ActionLayout::XYZ_RPY_G)
-        .trans_shape(p.trans)
-        .rot_shape(p.rot)
+    let mut builder = HeadSpec::builder(HeadKind::Heatmap, layout).trans_shape(trans);
+    if !small {
+        builder = builder.rot_shape(p.rot);
+    }
+    let spec = builder
         .chunk(t)
+        .input(if small {
+            InputMode::PerObservation
+        } else {
+            InputMode::PerSlot
+        })
         .input_dim(h)
         .widths(hidden, 2, th, rh)
         .build()
         .unwrap();
     let rows = batch * t;
     let mut rng = Rng::new(2);
-    let features: Vec<f32> = (0..rows * h).map(|_| rng.normal()).collect();
-    let actions: Vec<f32> = (0..rows * 7).map(|_| rng.range(-1.0, 1.0)).collect();
+    let feature_rows = if small { batch } else { rows };
+    let features: Vec<f32> = (0..feature_rows * h).map(|_| rng.normal()).collect();
+    let actions: Vec<f32> = (0..rows * d).map(|_| rng.range(-1.0, 1.0)).collect();
     let mut model = Model::init(spec.clone(), 3).unwrap();
     let mut opt = AdamW::new(model.params.len(), 0.0);
     let mut grads = vec![0.0f32; model.params.len()];
@@ -92,16 +112,17 @@ fn main() {
         }
     }
     // Linear layers: forward 2*rows*in*out, backward dW and dX 2*rows*in*out each.
-    let layers = [
+    let mut layers = vec![
         (h, hidden),
         (hidden, hidden),
         (hidden, hidden),
         (hidden, th),
         (th, spec.trans_bins()),
-        (hidden, rh),
-        (rh, spec.rot_bins()),
         (hidden, 1),
     ];
+    if !small {
+        layers.extend([(hidden, rh), (rh, spec.rot_bins())]);
+    }
     let flops: f64 = layers
         .iter()
         .map(|&(i, o)| 6.0 * (rows * i * o) as f64)

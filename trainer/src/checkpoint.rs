@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::TrainError;
 use crate::model::Model;
 use crate::optim::AdamW;
+use crate::stopping::{Stopping, Validation};
 use crate::train::CurvePoint;
 
 /// The resumable state of a fit.
@@ -33,6 +34,16 @@ pub struct State {
     pub cursor: usize,
     /// Loss curve so far.
     pub curve: Vec<CurvePoint>,
+    /// The budget rule's state (its best weights in the `best_params` tensor).
+    pub stop: Stopping,
+}
+
+/// The budget rule's state but its weights; absent from checkpoints older than the rule.
+#[derive(Serialize, Deserialize, Default)]
+struct StopMeta {
+    history: Vec<Validation>,
+    best: Option<usize>,
+    stopped: bool,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -45,6 +56,19 @@ struct Meta {
     cursor: usize,
     curve: Vec<CurvePoint>,
     spec: HeadSpec,
+    #[serde(default)]
+    stopping: StopMeta,
+}
+
+/// Where `--save-at` writes the weights after `step` steps of the fit whose output is `head`:
+/// `NAME.stepSTEP.EXT` beside it (`head.amap` -> `head.step1000.amap`).
+pub fn snapshot_path(head: &Path, step: usize) -> PathBuf {
+    let stem = head.file_stem().unwrap_or_default().to_string_lossy();
+    let name = match head.extension() {
+        Some(ext) => format!("{stem}.step{step}.{}", ext.to_string_lossy()),
+        None => format!("{stem}.step{step}"),
+    };
+    head.with_file_name(name)
 }
 
 /// The checkpoint path that belongs to the weights file `head`.
@@ -69,12 +93,17 @@ pub fn save(state: &State, path: &Path) -> Result<(), TrainError> {
         cursor: state.cursor,
         curve: state.curve.clone(),
         spec: state.model.spec.clone(),
+        stopping: StopMeta {
+            history: state.stop.history.clone(),
+            best: state.stop.best,
+            stopped: state.stop.stopped,
+        },
     };
     let json = serde_json::to_string(&meta).map_err(|e| bad(path, e))?;
     fn view(v: &[f32]) -> Result<TensorView<'_>, safetensors::SafeTensorError> {
         TensorView::new(Dtype::F32, vec![v.len()], bytemuck::cast_slice(v))
     }
-    let tensors = vec![
+    let mut tensors = vec![
         (
             "params",
             view(&state.model.params).map_err(|e| bad(path, e))?,
@@ -82,6 +111,12 @@ pub fn save(state: &State, path: &Path) -> Result<(), TrainError> {
         ("adam_m", view(&state.opt.m).map_err(|e| bad(path, e))?),
         ("adam_v", view(&state.opt.v).map_err(|e| bad(path, e))?),
     ];
+    if !state.stop.best_params.is_empty() {
+        tensors.push((
+            "best_params",
+            view(&state.stop.best_params).map_err(|e| bad(path, e))?,
+        ));
+    }
     let meta: HashMap<String, String> = [("actionmap_checkpoint".to_string(), json)].into();
     let bytes = safetensors::serialize(tensors, Some(meta)).map_err(|e| bad(path, e))?;
     actionmap_host::atomic::write_atomic(path, &bytes).map_err(|source| TrainError::Io {
@@ -127,6 +162,21 @@ pub fn load(path: &Path) -> Result<State, TrainError> {
             "optimizer moments and parameters differ in length",
         ));
     }
+    let best_params = match meta.stopping.best {
+        Some(_) => read("best_params")?,
+        None => Vec::new(),
+    };
+    if meta
+        .stopping
+        .best
+        .is_some_and(|i| i >= meta.stopping.history.len())
+        || (!best_params.is_empty() && best_params.len() != params.len())
+    {
+        return Err(bad(
+            path,
+            "the budget rule's best weights do not match its history",
+        ));
+    }
     let model = Model::from_params(meta.spec, params)?;
     Ok(State {
         model,
@@ -141,5 +191,11 @@ pub fn load(path: &Path) -> Result<State, TrainError> {
         order: meta.order,
         cursor: meta.cursor,
         curve: meta.curve,
+        stop: Stopping {
+            history: meta.stopping.history,
+            best: meta.stopping.best,
+            best_params,
+            stopped: meta.stopping.stopped,
+        },
     })
 }

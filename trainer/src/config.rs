@@ -7,6 +7,7 @@ use actionmap_core::spec::HeadKind;
 use actionmap_core::{ActionLayout, GripperMap};
 
 use crate::optim::Schedule;
+use crate::stopping::Metric;
 
 /// Everything `trainer fit` can be told.
 #[derive(Debug, Clone)]
@@ -63,6 +64,16 @@ pub struct FitConfig {
     pub checkpoint_every: usize,
     /// Continue from `checkpoint` if it exists.
     pub resume: bool,
+    /// The budget rule: stop after this many validations without improvement of `metric` and
+    /// keep the best weights (0: run all `steps`, keep the last weights).
+    pub patience: usize,
+    /// The validation metric the budget rule watches.
+    pub metric: Metric,
+    /// Steps (multiples of `eval_every`) after which the current weights are written to
+    /// [`crate::checkpoint::snapshot_path`] of `snapshot` (learning curves from one run).
+    pub save_at: Vec<usize>,
+    /// The weights file whose snapshots `save_at` writes.
+    pub snapshot: Option<PathBuf>,
 }
 
 impl Default for FitConfig {
@@ -96,6 +107,10 @@ impl Default for FitConfig {
             checkpoint: None,
             checkpoint_every: 0,
             resume: false,
+            patience: 0,
+            metric: Metric::Mae,
+            save_at: Vec::new(),
+            snapshot: None,
         }
     }
 }

@@ -164,6 +164,46 @@ fn mae(pred: &[f32], truth: &[f32], dim: usize) -> Vec<f64> {
     sum.into_iter().map(|s| s / n).collect()
 }
 
+/// The indices of the translation and rotation dimensions of `s`'s layout.
+fn spatial(s: &actionmap_core::HeadSpec) -> Vec<usize> {
+    s.layout
+        .trans()
+        .into_iter()
+        .chain(s.layout.rot().into_iter().flatten())
+        .collect()
+}
+
+fn spatial_mean(m: &[f64], spatial: &[usize]) -> f64 {
+    spatial.iter().map(|&i| m[i]).sum::<f64>() / spatial.len().max(1) as f64
+}
+
+/// Mean loss and spatial MAE (default decoder, robot units) of `model` on samples `idx`: the
+/// budget rule's validation, one forward pass per batch and one decoder.
+pub fn loss_and_mae(
+    model: &Model,
+    ds: &Dataset,
+    idx: &[usize],
+    batch: usize,
+) -> Result<(f64, f64), TrainError> {
+    let s = &model.spec;
+    let dim = s.layout.dim();
+    let (mut cache, mut loss_sum, mut rows_seen) = (Cache::default(), 0.0f64, 0usize);
+    let mut pred = Vec::with_capacity(idx.len() * ds.t * dim);
+    for chunk in idx.chunks(batch.max(1)) {
+        let g = gather(ds, chunk);
+        model.forward(&g.batch(), &mut cache);
+        pred.extend(decode_rows(model, &cache, g.rows, &s.decoder)?);
+        loss_sum += model.output_grad(&g.batch(), &mut cache)?.total() * g.rows as f64;
+        rows_seen += g.rows;
+    }
+    let truth: Vec<f32> = idx.iter().flat_map(|&i| ds.actions_of(i)).collect();
+    let m = mae(&pred, &truth, dim);
+    Ok((
+        loss_sum / rows_seen.max(1) as f64,
+        spatial_mean(&m, &spatial(s)),
+    ))
+}
+
 /// Evaluates `model` on samples `idx` of `ds`.
 pub fn evaluate(
     model: &Model,
@@ -191,17 +231,12 @@ pub fn evaluate(
         rows_seen += g.rows;
     }
     let loss = loss_sum / rows_seen.max(1) as f64;
-    let spatial: Vec<usize> = s
-        .layout
-        .trans()
-        .into_iter()
-        .chain(s.layout.rot().into_iter().flatten())
-        .collect();
+    let spatial = spatial(s);
     let mut rows = Vec::new();
     let mut default = None;
     for (d, pred) in decoders.iter().zip(preds) {
         let m = mae(&pred, &truth, dim);
-        let mean = spatial.iter().map(|&i| m[i]).sum::<f64>() / spatial.len() as f64;
+        let mean = spatial_mean(&m, &spatial);
         let name = if s.kind == HeadKind::Heatmap {
             d.to_string()
         } else {

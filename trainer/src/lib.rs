@@ -31,6 +31,7 @@ pub mod optim;
 pub mod plot;
 pub mod spec;
 pub mod split;
+pub mod stopping;
 pub mod torch;
 pub mod train;
 

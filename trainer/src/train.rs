@@ -1,5 +1,7 @@
 //! The training loop: split, spec, batches, AdamW, validation, checkpoints.
 
+use std::path::PathBuf;
+
 use actionmap_core::synth::Rng;
 use actionmap_host::Dataset;
 
@@ -11,6 +13,7 @@ use crate::model::{Cache, Loss, Model};
 use crate::optim::{learning_rate, AdamW};
 use crate::spec::build_spec;
 use crate::split::{split, Split};
+use crate::stopping::{Metric, Stopping, Validation};
 
 /// One point of the loss curve.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -25,12 +28,22 @@ pub struct CurvePoint {
 
 /// The result of a fit.
 pub struct Fitted {
-    /// The trained head.
+    /// The trained head: the kept weights (the best validation under the budget rule).
     pub model: Model,
     /// The split used.
     pub split: Split,
     /// Loss per step.
     pub curve: Vec<CurvePoint>,
+    /// Steps trained.
+    pub steps: usize,
+    /// The step whose weights `model` holds.
+    pub kept_step: usize,
+    /// Why those weights: one sentence for the log.
+    pub reason: String,
+    /// The budget rule's validations and best.
+    pub stopping: Stopping,
+    /// Snapshots written by `save_at`: (step, path).
+    pub snapshots: Vec<(usize, PathBuf)>,
 }
 
 /// Mean loss of `model` over `samples` (in batches of `batch`).
@@ -80,6 +93,7 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
             ds.path.display()
         )));
     }
+    check_save_at(cfg)?;
     let spec = build_spec(ds, cfg, &sp.train)?;
     let resumed = match &cfg.checkpoint {
         Some(p) if cfg.resume && p.exists() => {
@@ -102,6 +116,7 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
         mut order,
         mut cursor,
         mut curve,
+        mut stop,
     } = match resumed {
         Some(st) => st,
         None => {
@@ -117,6 +132,7 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
                 order,
                 cursor,
                 curve: Vec::new(),
+                stop: Stopping::default(),
             }
         }
     };
@@ -126,7 +142,14 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
     let bar = progress(cfg);
     bar.set_position(first as u64);
     let start = std::time::Instant::now();
+    let mut snapshots = Vec::new();
+    let mut done = first;
     for step in first..cfg.steps {
+        // Once the rule has fired the kept weights are fixed; the run goes on only as far as
+        // the last `save_at` snapshot (a learning curve past the budget the rule picked).
+        if stop.stopped && !cfg.save_at.iter().any(|&s| s > step) {
+            break;
+        }
         let mut idx = Vec::with_capacity(cfg.batch);
         while idx.len() < cfg.batch.min(order.len()) {
             if cursor == order.len() {
@@ -155,14 +178,29 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
             cfg.steps,
         );
         opt.step(&mut model.params, &grads, lr);
-        let last = step + 1 == cfg.steps;
-        let val = if !sp.val.is_empty()
-            && (last || (cfg.eval_every > 0 && (step + 1) % cfg.eval_every == 0))
-        {
-            Some(mean_loss(&model, ds, &sp.val, cfg.batch)?.total())
+        done = step + 1;
+        let last = done == cfg.steps;
+        // Only the regular validations feed the budget rule: a run capped early by `--steps`
+        // and resumed then decides exactly as an uninterrupted one.
+        let regular = cfg.eval_every > 0 && done % cfg.eval_every == 0;
+        let val = if !sp.val.is_empty() && (last || regular) {
+            let v = validate(&model, ds, &sp.val, cfg.batch, done)?;
+            if regular && !stop.stopped {
+                stop.observe(v, &model.params, cfg.metric, cfg.patience);
+            }
+            Some(v.loss)
         } else {
             None
         };
+        if let Some(head) = cfg
+            .snapshot
+            .as_ref()
+            .filter(|_| cfg.save_at.contains(&done))
+        {
+            let path = checkpoint::snapshot_path(head, done);
+            model.write(&path)?;
+            snapshots.push((done, path));
+        }
         curve.push(CurvePoint {
             step: step + 1,
             train: loss.total(),
@@ -181,6 +219,7 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
                 order,
                 cursor,
                 curve,
+                stop,
             };
             checkpoint::save(&state, p)?;
             checkpoint::State {
@@ -189,6 +228,7 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
                 order,
                 cursor,
                 curve,
+                stop,
                 ..
             } = state;
         }
@@ -201,11 +241,107 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
         bar.inc(1);
     }
     bar.finish();
+    let (kept_step, mut reason) = kept(cfg, &stop, done);
+    let stopped_at = stop.history.last().map_or(done, |v| v.step);
+    if stop.stopped && done > stopped_at {
+        reason += &format!("; went on to step {done} for the --save-at snapshots only");
+    }
+    if cfg.patience > 0 && !stop.best_params.is_empty() {
+        model.params.clone_from(&stop.best_params);
+    }
     Ok(Fitted {
         model,
         split: sp,
         curve,
+        steps: done,
+        kept_step,
+        reason,
+        stopping: stop,
+        snapshots,
     })
+}
+
+/// Validation loss and spatial MAE of `model` on `val` after `step` steps.
+fn validate(
+    model: &Model,
+    ds: &Dataset,
+    val: &[usize],
+    batch: usize,
+    step: usize,
+) -> Result<Validation, TrainError> {
+    let (loss, mae) = crate::eval::loss_and_mae(model, ds, val, batch)?;
+    Ok(Validation { step, loss, mae })
+}
+
+/// `--save-at` steps must be validation steps, so every snapshot has its validation metrics.
+fn check_save_at(cfg: &FitConfig) -> Result<(), TrainError> {
+    if cfg.save_at.is_empty() {
+        return Ok(());
+    }
+    if cfg.snapshot.is_none() {
+        return Err(TrainError::Config(
+            "save_at needs the weights path the snapshots are named after".into(),
+        ));
+    }
+    match cfg
+        .save_at
+        .iter()
+        .find(|&&s| s == 0 || cfg.eval_every == 0 || s % cfg.eval_every != 0)
+    {
+        Some(s) => Err(TrainError::Config(format!(
+            "--save-at step {s} is not a positive multiple of --eval-every {}: snapshots are \
+             taken at validation steps",
+            cfg.eval_every
+        ))),
+        None => Ok(()),
+    }
+}
+
+/// The step whose weights a fit keeps, and why.
+fn kept(cfg: &FitConfig, stop: &Stopping, done: usize) -> (usize, String) {
+    let what = match cfg.metric {
+        Metric::Mae => "validation MAE",
+        Metric::Loss => "validation loss",
+    };
+    let best = stop.best_validation();
+    match best {
+        Some(b) if cfg.patience > 0 => {
+            let at = format!("{what} {:.4} at step {}", b.get(cfg.metric), b.step);
+            if stop.stopped {
+                (
+                    b.step,
+                    format!(
+                        "best {at}; no improvement in the {} validations since (every {} \
+                         steps, --patience {}): the rule stopped at step {}",
+                        stop.since_best(),
+                        cfg.eval_every,
+                        cfg.patience,
+                        stop.history.last().map_or(done, |v| v.step)
+                    ),
+                )
+            } else {
+                (
+                    b.step,
+                    format!(
+                        "best {at}; --steps {} reached before --patience {} ran out",
+                        cfg.steps, cfg.patience
+                    ),
+                )
+            }
+        }
+        _ => (
+            done,
+            match best {
+                Some(b) => format!(
+                    "the last step (--patience 0 keeps the final weights; the best {what} was \
+                     {:.4} at step {})",
+                    b.get(cfg.metric),
+                    b.step
+                ),
+                None => "the last step (no validation set or no validation)".into(),
+            },
+        ),
+    }
 }
 
 fn shuffle(v: &mut [usize], rng: &mut Rng) {
