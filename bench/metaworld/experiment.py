@@ -68,17 +68,20 @@ class Config:
     standardize: bool  # features standardized per dimension (stats in the features file)
 
 
+# The recipe as chosen on the development layouts (ablations.md): standardized features and
+# DART noise 0.1 (0.2 before), 4 of 8 actions executed.
 FULL = Config(tasks=list(mw.MT10), demos=52, val_fraction=0.04, chunk=8, settle=0, execute=4,
-              noise=0.2, fractions=[1.0, 0.5, 0.25, 0.1], seeds=[0, 1, 2], eval_episodes=50,
+              noise=0.1, fractions=[1.0, 0.5, 0.25, 0.1], seeds=[0, 1, 2], eval_episodes=50,
               steps=12000, patience=6, eval_every=500, curve_fractions=[1.0, 0.1],
-              curve_steps=[1000, 3000, 6000, 12000], decoders=False, batch=32, lr=5e-4, trans_grid="24x24x12", hidden=256, blocks=2,
-              trans_hidden=128, sigma=0.1, layouts="eval", one_hot=True, standardize=False)
+              curve_steps=[1000, 3000, 6000, 12000], decoders=False, batch=32, lr=5e-4,
+              trans_grid="24x24x12", hidden=256, blocks=2, trans_hidden=128, sigma=0.1,
+              layouts="eval", one_hot=True, standardize=True)
 QUICK = Config(tasks=["reach-v3", "drawer-close-v3", "button-press-topdown-v3"], demos=6,
-               val_fraction=0.2, chunk=8, settle=0, execute=4, noise=0.2, fractions=[1.0, 0.5],
+               val_fraction=0.2, chunk=8, settle=0, execute=4, noise=0.1, fractions=[1.0, 0.5],
                seeds=[0], eval_episodes=3, steps=100, patience=2, eval_every=20,
-               curve_fractions=[1.0], curve_steps=[40, 100], decoders=True, batch=32, lr=5e-4, trans_grid="16x16x8",
-               hidden=64, blocks=1, trans_hidden=64, sigma=0.1, layouts="eval", one_hot=True,
-               standardize=False)
+               curve_fractions=[1.0], curve_steps=[40, 100], decoders=True, batch=32, lr=5e-4,
+               trans_grid="16x16x8", hidden=64, blocks=1, trans_hidden=64, sigma=0.1,
+               layouts="eval", one_hot=True, standardize=True)
 
 
 def override(cfg: Config, items: list[str]) -> Config:
