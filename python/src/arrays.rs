@@ -96,15 +96,17 @@ pub fn floats<'py>(obj: &Bound<'py, PyAny>, what: &str) -> PyResult<Floats<'py>>
     };
     let shape = arr.shape().to_vec();
     let any = arr.as_any();
+    // float32 first: the cast checks the dtype without a Python attribute lookup.
+    if let Ok(a) = any.cast::<PyArrayDyn<f32>>() {
+        let a = a.readonly();
+        let data = if a.as_slice().is_ok() {
+            Data::Borrowed(a)
+        } else {
+            Data::Owned(a.as_array().iter().copied().collect())
+        };
+        return Ok(Floats { data, shape });
+    }
     let data = match dtype_name(&arr)?.as_str() {
-        "float32" => {
-            let a = any.cast::<PyArrayDyn<f32>>()?.readonly();
-            if a.as_slice().is_ok() {
-                Data::Borrowed(a)
-            } else {
-                Data::Owned(a.as_array().iter().copied().collect())
-            }
-        }
         "float16" => Data::Owned(converted(any, f16::to_f32)?),
         // Viewed as its bits: the view is zero-copy and needs no bfloat16 dtype on the Rust side.
         "bfloat16" => {
