@@ -174,3 +174,27 @@ def test_head_forward_and_predict_shapes():
         h.forward(x)
     with pytest.raises(ActionMapError, match="must end in"):
         h.forward(x[..., :-1])
+
+
+def test_stubs_and_docstrings_cover_the_native_module():
+    import ast
+    from pathlib import Path
+
+    from actionmap import _native
+
+    tree = ast.parse((Path(actionmap.__file__).parent / "_native.pyi").read_text())
+
+    def names(body):
+        out = {n.name for n in body if isinstance(n, (ast.ClassDef, ast.FunctionDef))}
+        return out | {n.target.id for n in body if isinstance(n, ast.AnnAssign)}
+
+    assert {n for n in dir(_native) if not n.startswith("_")} == names(tree.body)
+    classes = {c.name: names(c.body) - {"__init__"} for c in tree.body if isinstance(c, ast.ClassDef)}
+    for name in names(tree.body) - {"ABLATION", "FORMAT_VERSION"}:
+        obj = getattr(_native, name)
+        assert obj.__doc__, name
+        if name in classes and obj is not ActionMapError:
+            members = {a: m for a, m in vars(obj).items() if not a.startswith("_")}
+            assert set(members) == classes[name], name
+            for attr, member in members.items():
+                assert member.__doc__, f"{name}.{attr}"

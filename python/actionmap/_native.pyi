@@ -1,0 +1,179 @@
+"""Type stubs of `actionmap._native`, the Rust core (`actionmap-core`) as an extension module.
+
+Array arguments take numpy arrays of float32, float16 or ml_dtypes.bfloat16 (anything else
+numpy.asarray accepts is converted first; C-contiguous float32 is read in place) with any
+leading batch shape; results are float32 numpy arrays.
+"""
+
+from os import PathLike
+from typing import Optional, Sequence, Union
+
+import numpy as np
+import numpy.typing as npt
+
+ArrayLike = npt.ArrayLike
+F32 = npt.NDArray[np.float32]
+Path = Union[str, PathLike]
+
+ABLATION: list[str]
+"""The eleven decoders of the paper's ablation, default (`topk:10:1.0`) first."""
+FORMAT_VERSION: int
+"""The weights-file format version this build reads and writes."""
+
+class ActionMapError(ValueError):
+    """Bad input for a head, decoder or file; the message names what and where."""
+
+class Grid:
+    """A 3-D voxel grid: per axis `linspace(lo, hi, n)` centers, flattened row-major."""
+
+    def __init__(self, shape: Sequence[int], lo: float = -1.0, hi: float = 1.0, periodic: bool = False) -> None: ...
+    @staticmethod
+    def from_axes(axes: Sequence[tuple[float, float, int]], periodic: bool = False) -> "Grid":
+        """A grid from three `(lo, hi, n)` axes."""
+    @staticmethod
+    def padded(shape: Sequence[int], pad: float) -> "Grid":
+        """A translation grid over `[-1 - pad, 1 + pad]`."""
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """Bins per axis."""
+    @property
+    def bins(self) -> int:
+        """Total number of voxels."""
+    @property
+    def axes(self) -> list[tuple[float, float, int]]:
+        """`(lo, hi, n)` of each axis."""
+    @property
+    def periodic(self) -> bool:
+        """Whether the axes wrap around."""
+    def axis_centers(self, axis: int) -> F32:
+        """The centers of one axis, `[n]`."""
+    def centers(self) -> F32:
+        """Every bin center, `[bins, 3]` in flat order (the exported `*_centers` buffers)."""
+    def nearest(self, point: Sequence[float]) -> int:
+        """Flat index of the voxel nearest to `point`."""
+
+class HeadSpec:
+    """A head's description: layout, grids, sigmas, pad, q01/q99, gripper map, default decoder,
+    chunk length, input mode and layer widths (the weights file's header)."""
+
+    @staticmethod
+    def create(
+        layout: str,
+        q01: Sequence[float],
+        q99: Sequence[float],
+        chunk: int,
+        in_dim: int,
+        *,
+        kind: str = "heatmap",
+        trans_grid: Sequence[int] = (48, 48, 24),
+        rot_grid: Sequence[int] = (24, 24, 24),
+        sigma: float = 0.1,
+        sigma_rot: Optional[float] = None,
+        pad: Optional[float] = None,
+        rot_periodic: bool = False,
+        gripper: tuple[float, float] = (-1.0, 1.0),
+        grip_bins: Optional[int] = None,
+        decoder: str = "topk:10:1.0",
+        per_observation: bool = False,
+        hidden: int = 512,
+        blocks: int = 2,
+        trans_hidden: int = 256,
+        rot_hidden: int = 128,
+    ) -> "HeadSpec":
+        """A spec as `trainer fit` builds one (`pad` defaults to `2 sigma`; `kind` is
+        `"heatmap"` or `"l1"`)."""
+    @staticmethod
+    def example() -> "HeadSpec":
+        """The core's small example head."""
+    @staticmethod
+    def from_json(text: str) -> "HeadSpec":
+        """From the JSON form (`trainer export`'s `actionmap_spec` metadata)."""
+    def to_json(self) -> str:
+        """The JSON form."""
+    kind: str
+    layout: str
+    dim: int
+    dims: tuple[tuple[int, int, int], Optional[tuple[int, int, int]], Optional[int]]
+    chunk: int
+    in_dim: int
+    per_observation: bool
+    feature_shape: list[int]
+    hidden: int
+    blocks: int
+    trans_hidden: int
+    rot_hidden: int
+    trans_grid: Grid
+    rot_grid: Optional[Grid]
+    trans_bins: int
+    rot_bins: int
+    grip_bins: int
+    sigma_trans: float
+    sigma_rot: float
+    pad: float
+    q01: list[float]
+    q99: list[float]
+    gripper: tuple[float, float]
+    decoder: str
+    param_count: int
+    def tensors(self) -> list[tuple[str, list[int], int]]:
+        """`(state_dict name, shape, offset)` of every parameter tensor, payload order."""
+    def normalize(self, actions: ArrayLike) -> F32:
+        """Robot-unit actions `[..., D]` to normalized units, clamped into the grids."""
+    def denormalize(self, actions: ArrayLike) -> F32:
+        """Normalized actions `[..., D]` back to robot units."""
+    def targets(self, actions: ArrayLike) -> dict:
+        """Separable Gaussian targets of actions `[..., D]`: `trans` / `rot` (three 1-D factors
+        each, or None) and `grip` (bool labels, or None)."""
+    def decode(
+        self,
+        trans: ArrayLike,
+        rot: Optional[ArrayLike] = None,
+        grip: Optional[ArrayLike] = None,
+        decoder: Optional[str] = None,
+    ) -> F32:
+        """Logits (`[..., bins]` per branch) to actions `[..., D]` in robot units."""
+    def decode_regression(self, outputs: ArrayLike) -> F32:
+        """An L1 head's outputs `[..., D]` to robot units."""
+
+class Head:
+    """A spec and its parameters; the core's forward pass and decoders."""
+
+    def __init__(self, spec: HeadSpec, params: npt.NDArray[np.float32]) -> None: ...
+    @staticmethod
+    def load(path: Path) -> "Head":
+        """Reads a weights file (checked: magic, version, CRC, shapes)."""
+    @staticmethod
+    def from_bytes(data: bytes) -> "Head":
+        """Parses a weights file's bytes."""
+    def save(self, path: Path) -> None:
+        """Writes the weights file atomically."""
+    def to_bytes(self) -> bytes:
+        """The weights file's bytes."""
+    spec: HeadSpec
+    params_array: F32
+    def state_dict(self) -> dict[str, F32]:
+        """The parameters under their PyTorch `state_dict` names and shapes."""
+    def forward(self, features: ArrayLike) -> tuple[F32, Optional[F32], Optional[F32]]:
+        """Heatmap logits `[..., T, bins]` per branch for features `[..., T, H]` or `[..., H]`."""
+    def forward_regression(self, features: ArrayLike) -> F32:
+        """An L1 head's normalized actions `[..., T, D]`."""
+    def predict(self, features: ArrayLike, decoder: Optional[str] = None) -> F32:
+        """Actions `[..., T, D]` in robot units."""
+
+def decode(logits: ArrayLike, grid: Grid, decoder: str = "topk:10:1.0") -> F32:
+    """Heatmap logits `[..., bins]` to points `[..., 3]` in normalized units."""
+
+def confidence(logits: ArrayLike, grid: Grid, decoder: str = "topk:10:1.0") -> tuple[F32, F32]:
+    """`(peak_mass, entropy)`, each `[...]`, of logits `[..., bins]`."""
+
+def parse_decoder(spec: str) -> str:
+    """The canonical text form of a decoder spec; raises ActionMapError on a bad one."""
+
+def blob(grid: Grid, points: ArrayLike, sigma: float) -> list[F32]:
+    """The Gaussian target's three 1-D factors for points `[..., 3]`."""
+
+def soft_cross_entropy(logits: ArrayLike, grid: Grid, points: ArrayLike, sigma: float) -> F32:
+    """The core's soft cross-entropy of logits `[..., bins]` against the targets of points."""
+
+def quantiles(values: ArrayLike) -> tuple[list[float], list[float]]:
+    """Exact per-column q01 / q99 of `[N, D]` values."""
