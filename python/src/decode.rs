@@ -2,7 +2,7 @@
 
 use std::cell::RefCell;
 
-use actionmap_core::{Decoder, TopK};
+use actionmap_core::{Decoder, Grid3, TopK};
 use pyo3::prelude::*;
 
 use crate::arrays::{self, floats, F32Array};
@@ -31,6 +31,33 @@ pub fn parse_decoder(spec: &str) -> PyResult<String> {
     Ok(parse(spec)?.to_string())
 }
 
+/// Applies `f` to every `[bins]` row of `logits` over `grid` with the decoder `decoder`, the GIL
+/// released; returns the results and the leading shape. A core error names its batch position.
+fn each_heatmap<'py, T: Send>(
+    py: Python<'py>,
+    logits: &Bound<'py, PyAny>,
+    grid: &Grid,
+    decoder: &str,
+    f: impl Fn(&Decoder, &Grid3, &[f32], &mut TopK) -> actionmap_core::Result<T> + Sync,
+) -> PyResult<(Vec<T>, Vec<usize>)> {
+    let d = parse(decoder)?;
+    let z = floats(logits, "logits")?;
+    let g = grid.grid;
+    let bins = g.bins();
+    let (leading, rows) = z.rows("logits", bins, "the grid's bins")?;
+    let values = z.values();
+    let out = py.detach(|| {
+        with_scratch(|s| {
+            let rows = values.chunks_exact(bins.max(1)).take(rows);
+            rows.enumerate()
+                .map(|(r, row)| f(&d, &g, row, s).map_err(|e| (r, e)))
+                .collect::<Result<Vec<T>, _>>()
+        })
+    });
+    let out = out.map_err(|(r, e)| error::core(&error::at("logits", &leading, r), e))?;
+    Ok((out, leading))
+}
+
 /// Decodes heatmap logits `[..., bins]` over `grid` into points `[..., 3]` (normalized units).
 #[pyfunction]
 #[pyo3(signature = (logits, grid, decoder = "topk:10:1.0"))]
@@ -40,24 +67,10 @@ pub fn decode<'py>(
     grid: &Grid,
     decoder: &str,
 ) -> PyResult<F32Array<'py>> {
-    let d = parse(decoder)?;
-    let z = floats(logits, "logits")?;
-    let bins = grid.grid.bins();
-    let (leading, rows) = z.rows("logits", bins, "the grid's bins")?;
-    let g = grid.grid;
-    let values = z.values();
-    let out = py.detach(|| {
-        with_scratch(|s| {
-            let mut out = Vec::with_capacity(rows * 3);
-            for (r, row) in values.chunks_exact(bins.max(1)).take(rows).enumerate() {
-                let p = d.decode(&g, row, s).map_err(|e| (r, e))?;
-                out.extend(p);
-            }
-            Ok(out)
-        })
-    });
-    let out = out.map_err(|(r, e)| error::core(&error::at("logits", &leading, r), e))?;
-    arrays::array(py, out, &arrays::shape(&leading, &[3]))
+    let (points, leading) =
+        each_heatmap(py, logits, grid, decoder, |d, g, z, s| d.decode(g, z, s))?;
+    let flat = points.into_iter().flatten().collect();
+    arrays::array(py, flat, &arrays::shape(&leading, &[3]))
 }
 
 /// The decoder's confidence for logits `[..., bins]`: `(peak_mass, entropy)`, each `[...]`.
@@ -69,24 +82,10 @@ pub fn confidence<'py>(
     grid: &Grid,
     decoder: &str,
 ) -> PyResult<(F32Array<'py>, F32Array<'py>)> {
-    let d = parse(decoder)?;
-    let z = floats(logits, "logits")?;
-    let bins = grid.grid.bins();
-    let (leading, rows) = z.rows("logits", bins, "the grid's bins")?;
-    let g = grid.grid;
-    let values = z.values();
-    let out = py.detach(|| {
-        with_scratch(|s| {
-            let (mut peak, mut ent) = (Vec::with_capacity(rows), Vec::with_capacity(rows));
-            for (r, row) in values.chunks_exact(bins.max(1)).take(rows).enumerate() {
-                let c = d.confidence(&g, row, s).map_err(|e| (r, e))?;
-                peak.push(c.peak_mass);
-                ent.push(c.entropy);
-            }
-            Ok((peak, ent))
-        })
-    });
-    let (peak, ent) = out.map_err(|(r, e)| error::core(&error::at("logits", &leading, r), e))?;
+    let (c, leading) = each_heatmap(py, logits, grid, decoder, |d, g, z, s| {
+        d.confidence(g, z, s)
+    })?;
+    let (peak, ent) = c.iter().map(|c| (c.peak_mass, c.entropy)).unzip();
     Ok((
         arrays::array(py, peak, &leading)?,
         arrays::array(py, ent, &leading)?,

@@ -248,13 +248,10 @@ impl Head {
         if s.kind == HeadKind::Regression {
             let out = self.forward_regression(py, features)?;
             let out = floats(out.as_any(), "outputs")?;
-            let mut actions = Vec::with_capacity(out.values().len());
-            for (i, row) in out.values().chunks_exact(dim).enumerate() {
-                let a = s
-                    .decode_regression(row)
-                    .map_err(|e| error::core(&error::at("outputs", &leading, i / t), e))?;
-                actions.extend_from_slice(a.as_slice());
-            }
+            let actions = self.spec.map_actions(&out, "outputs", |row, o| {
+                o.extend_from_slice(s.decode_regression(row)?.as_slice());
+                Ok(())
+            })?;
             return arrays::array(py, actions, &shape);
         }
         let d = match decoder {

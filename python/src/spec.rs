@@ -57,6 +57,23 @@ impl HeadSpec {
     fn action_rows(&self, a: &Floats<'_>, what: &str) -> PyResult<(Vec<usize>, usize)> {
         a.rows(what, self.spec.layout.dim(), "the action dimension D")
     }
+
+    /// Maps every `[D]` row of `a` through `f` (which appends its output to the vector); a
+    /// core error names the row's batch position in `what`.
+    pub fn map_actions(
+        &self,
+        a: &Floats<'_>,
+        what: &str,
+        mut f: impl FnMut(&[f32], &mut Vec<f32>) -> actionmap_core::Result<()>,
+    ) -> PyResult<Vec<f32>> {
+        let (leading, rows) = self.action_rows(a, what)?;
+        let dim = self.spec.layout.dim();
+        let mut out = Vec::with_capacity(rows * dim);
+        for (r, row) in a.values().chunks_exact(dim).take(rows).enumerate() {
+            f(row, &mut out).map_err(|e| error::core(&error::at(what, &leading, r), e))?;
+        }
+        Ok(out)
+    }
 }
 
 fn norms(q01: &[f32], q99: &[f32]) -> PyResult<heapless::Vec<AxisNorm, 7>> {
@@ -363,16 +380,11 @@ impl HeadSpec {
         actions: &Bound<'py, PyAny>,
     ) -> PyResult<F32Array<'py>> {
         let a = floats(actions, "actions")?;
-        let (leading, rows) = self.action_rows(&a, "actions")?;
         let dim = self.spec.layout.dim();
-        let mut out = Vec::with_capacity(rows * dim);
-        for (r, row) in a.values().chunks_exact(dim).take(rows).enumerate() {
-            let u = self
-                .spec
-                .normalize(row)
-                .map_err(|e| error::core(&error::at("actions", &leading, r), e))?;
-            out.extend(u.iter().take(dim));
-        }
+        let out = self.map_actions(&a, "actions", |row, out| {
+            out.extend(self.spec.normalize(row)?.iter().take(dim));
+            Ok(())
+        })?;
         arrays::array(py, out, a.shape())
     }
 
@@ -383,15 +395,13 @@ impl HeadSpec {
         actions: &Bound<'py, PyAny>,
     ) -> PyResult<F32Array<'py>> {
         let a = floats(actions, "actions")?;
-        let (_, rows) = self.action_rows(&a, "actions")?;
-        let dim = self.spec.layout.dim();
         let grip = self.spec.layout.grip();
-        let mut out = Vec::with_capacity(rows * dim);
-        for row in a.values().chunks_exact(dim).take(rows) {
+        let out = self.map_actions(&a, "actions", |row, out| {
             for (d, (&u, n)) in row.iter().zip(&self.spec.norm).enumerate() {
                 out.push(if Some(d) == grip { u } else { n.denormalize(u) });
             }
-        }
+            Ok(())
+        })?;
         arrays::array(py, out, a.shape())
     }
 
@@ -508,16 +518,10 @@ impl HeadSpec {
         outputs: &Bound<'py, PyAny>,
     ) -> PyResult<F32Array<'py>> {
         let a = floats(outputs, "outputs")?;
-        let (leading, rows) = self.action_rows(&a, "outputs")?;
-        let dim = self.spec.layout.dim();
-        let mut out = Vec::with_capacity(rows * dim);
-        for (r, row) in a.values().chunks_exact(dim).take(rows).enumerate() {
-            let act = self
-                .spec
-                .decode_regression(row)
-                .map_err(|e| error::core(&error::at("outputs", &leading, r), e))?;
-            out.extend_from_slice(act.as_slice());
-        }
+        let out = self.map_actions(&a, "outputs", |row, out| {
+            out.extend_from_slice(self.spec.decode_regression(row)?.as_slice());
+            Ok(())
+        })?;
         arrays::array(py, out, a.shape())
     }
 

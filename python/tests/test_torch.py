@@ -128,10 +128,10 @@ def test_fine_tuning_moves_the_loss_and_comes_back_unchanged(tmp_path, trainer):
     for _ in range(30):
         opt.zero_grad()
         loss = m.loss(m(xt), at).total
-        first = first if first is not None else float(loss)
+        first = first if first is not None else float(loss.detach())
         loss.backward()
         opt.step()
-    assert float(loss) < 0.7 * first
+    assert float(loss.detach()) < 0.7 * first
     m.save_weights(tmp_path / "tuned.amap")
     trainer("inspect", tmp_path / "tuned.amap")
     back = Head.load(tmp_path / "tuned.amap")

@@ -86,6 +86,24 @@ class _Head(nn.Module):
 
     spec: HeadSpec
 
+    def _add_slot_embedding(self) -> None:
+        """A per-observation head's learned per-slot embedding (`slot_embed.weight`, N(0, 0.02))."""
+        if self.spec.per_observation:
+            self.slot_embed = nn.Embedding(self.spec.chunk, self.spec.in_dim)
+            nn.init.normal_(self.slot_embed.weight, std=0.02)
+
+    def _inputs(self, features: torch.Tensor) -> torch.Tensor:
+        """The trunk's input rows `[..., T, H]`, the shape checked (slot embedding added)."""
+        want = tuple(self.spec.feature_shape)
+        if tuple(features.shape[-len(want):]) != want:
+            raise ActionMapError(
+                f"features: shape {tuple(features.shape)} must end in {want} "
+                "((T, H) per slot or (H,) per observation)"
+            )
+        if self.spec.per_observation:
+            return features.unsqueeze(-2) + self.slot_embed.weight
+        return features
+
     @classmethod
     def from_weights(cls, path) -> "_Head":
         """The head of a weights file (`.amap`)."""
@@ -142,10 +160,8 @@ class ActionMapHead(_Head):
         if spec.kind != "heatmap":
             raise ActionMapError(f"an ActionMapHead needs a heatmap spec, got {spec.kind!r}")
         self.spec = spec
-        h, d, t = spec.in_dim, spec.hidden, spec.chunk
-        if spec.per_observation:
-            self.slot_embed = nn.Embedding(t, h)
-            nn.init.normal_(self.slot_embed.weight, std=0.02)
+        h, d = spec.in_dim, spec.hidden
+        self._add_slot_embedding()
         self.trunk = nn.Sequential(
             nn.LayerNorm(h),
             nn.Linear(h, d),
@@ -167,16 +183,7 @@ class ActionMapHead(_Head):
     def forward(self, features: torch.Tensor) -> HeadOutput:
         """Logits for features `[..., T, H]` (per slot) or `[..., H]` (per observation)."""
         s = self.spec
-        want = tuple(s.feature_shape)
-        if tuple(features.shape[-len(want) :]) != want:
-            raise ActionMapError(
-                f"features: shape {tuple(features.shape)} must end in {want} "
-                "((T, H) per slot or (H,) per observation)"
-            )
-        x = features
-        if s.per_observation:
-            x = x.unsqueeze(-2) + self.slot_embed.weight
-        out = self.trunk(x)
+        out = self.trunk(self._inputs(features))
         rot = self.rot_head(out) if s.rot_grid is not None else None
         grip = self.grip_head(out) if s.grip_bins else None
         return HeadOutput(self.trans_head(out), rot, grip)
@@ -226,17 +233,12 @@ class L1RegressionHead(_Head):
         if spec.kind != "l1":
             raise ActionMapError(f"an L1RegressionHead needs an l1 spec, got {spec.kind!r}")
         self.spec = spec
-        if spec.per_observation:
-            self.slot_embed = nn.Embedding(spec.chunk, spec.in_dim)
-            nn.init.normal_(self.slot_embed.weight, std=0.02)
+        self._add_slot_embedding()
         self.model = _MLPResNet(spec)
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
         """Normalized actions `[..., T, D]` for features `[..., T, H]` or `[..., H]`."""
-        x = features
-        if self.spec.per_observation:
-            x = x.unsqueeze(-2) + self.slot_embed.weight
-        return self.model(x)
+        return self.model(self._inputs(features))
 
     def loss(self, out: torch.Tensor, actions: torch.Tensor) -> LossTerms:
         """Mean absolute error against the normalized robot-unit actions `[..., T, D]`."""

@@ -249,7 +249,7 @@ def train(a: argparse.Namespace, rank: int, world: int, device: torch.device) ->
     opt = torch.optim.AdamW(module.parameters(), lr=r["lr"], betas=(0.9, 0.999), eps=1e-8,
                             weight_decay=r["weight_decay"])
     sampler = Sampler(train_idx, a.seed)
-    ckpt = a.output.with_name(a.output.name + ".ckpt.pt") if a.output.suffix else a.output.with_suffix(".ckpt.pt")
+    ckpt = a.output.with_name(a.output.name + ".ckpt.pt")  # beside `trainer fit`'s HEAD.ckpt
     first, curve = 0, []
     if a.resume and ckpt.exists():
         st = torch.load(ckpt, map_location=device, weights_only=False)
