@@ -11,6 +11,7 @@ use crate::error;
 #[pyclass(frozen, eq, module = "actionmap._native")]
 #[derive(Clone, PartialEq)]
 pub struct Grid {
+    /// The core's grid.
     pub grid: Grid3,
 }
 

@@ -18,6 +18,7 @@ use crate::grid::Grid;
 #[pyclass(frozen, eq, module = "actionmap._native")]
 #[derive(Clone, PartialEq)]
 pub struct HeadSpec {
+    /// The core's spec, validated.
     pub spec: CoreSpec,
 }
 
