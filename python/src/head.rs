@@ -3,7 +3,9 @@
 use std::path::PathBuf;
 
 use actionmap_core::spec::HeadKind;
-use actionmap_core::{Head as CoreHead, LogitsMut};
+use actionmap_core::{format, Head as CoreHead, LogitsMut};
+use actionmap_host::weights::{self, Weights};
+use actionmap_host::AlignedBytes;
 use numpy::PyReadonlyArray1;
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
@@ -12,15 +14,12 @@ use crate::arrays::{self, floats, F32Array, Floats};
 use crate::decode::parse;
 use crate::error;
 use crate::spec::{decode_slices, HeadSpec};
-use crate::weights_file;
 
 /// A head: its spec and its parameters (f32, in `HeadSpec.tensors()` order).
 #[pyclass(frozen, module = "actionmap._native")]
 pub struct Head {
     spec: HeadSpec,
-    /// The parameters are `words[start..]` (a loaded file keeps its whole aligned buffer).
-    words: Vec<f32>,
-    start: usize,
+    params: Vec<f32>,
 }
 
 /// Logits of a batch, `[rows, T * bins]` per branch.
@@ -32,7 +31,14 @@ struct Logits {
 
 impl Head {
     fn params(&self) -> &[f32] {
-        self.words.get(self.start..).unwrap_or_default()
+        &self.params
+    }
+
+    fn from_weights(w: Weights) -> PyResult<Self> {
+        Ok(Head {
+            spec: HeadSpec::new(w.spec)?,
+            params: w.params,
+        })
     }
 
     fn core(&self) -> PyResult<CoreHead<'_>> {
@@ -104,49 +110,44 @@ impl Head {
     #[new]
     fn new(spec: PyRef<'_, HeadSpec>, params: PyReadonlyArray1<'_, f32>) -> PyResult<Self> {
         let spec = spec.clone();
-        let words = params.as_array().to_vec();
-        CoreHead::new(spec.spec.clone(), &words).map_err(|e| error::core("params", e))?;
-        Ok(Head {
-            spec,
-            words,
-            start: 0,
-        })
+        let params = params.as_array().to_vec();
+        CoreHead::new(spec.spec.clone(), &params).map_err(|e| error::core("params", e))?;
+        Ok(Head { spec, params })
     }
 
     /// Reads a weights file (`.amap`), checked by the core (magic, version, CRC, shapes).
     #[staticmethod]
     fn load(py: Python<'_>, path: PathBuf) -> PyResult<Self> {
-        let l = py
-            .detach(|| weights_file::read(&path))
-            .map_err(error::error)?;
-        Ok(Head {
-            spec: HeadSpec::new(l.spec)?,
-            words: l.words,
-            start: l.start,
-        })
+        let w = py
+            .detach(|| weights::read(&path))
+            .map_err(|e| error::error(e.to_string()))?;
+        Head::from_weights(w)
     }
 
     /// Parses a weights file's bytes.
     #[staticmethod]
     fn from_bytes(data: &[u8]) -> PyResult<Self> {
-        let l = weights_file::parse(data, "weights bytes").map_err(error::error)?;
-        Ok(Head {
-            spec: HeadSpec::new(l.spec)?,
-            words: l.words,
-            start: l.start,
+        let bytes = AlignedBytes::copy_from(data);
+        let file = format::parse(&bytes).map_err(|e| error::core("weights bytes", e))?;
+        Head::from_weights(Weights {
+            spec: file.spec,
+            params: file.params.to_vec(),
         })
     }
 
     /// Writes the weights file at `path`, atomically (temporary file, fsync, rename).
     fn save(&self, py: Python<'_>, path: PathBuf) -> PyResult<()> {
-        py.detach(|| weights_file::write(&path, &self.spec.spec, self.params()))
-            .map_err(error::error)
+        py.detach(|| weights::write(&path, &self.spec.spec, self.params()))
+            .map_err(|e| error::error(e.to_string()))
     }
 
     /// The weights file's bytes.
     fn to_bytes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
-        let b = weights_file::encode(&self.spec.spec, self.params()).map_err(error::error)?;
-        Ok(PyBytes::new(py, &b))
+        let prelude =
+            format::prelude(&self.spec.spec, self.params()).map_err(|e| error::core("head", e))?;
+        let mut out = prelude.as_bytes().to_vec();
+        out.extend_from_slice(format::payload_bytes(self.params()));
+        Ok(PyBytes::new(py, &out))
     }
 
     /// The head's spec.

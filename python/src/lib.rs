@@ -14,7 +14,6 @@ mod grid;
 mod head;
 mod spec;
 mod target;
-mod weights_file;
 
 /// The extension module.
 #[pymodule]

@@ -4,6 +4,7 @@
 use actionmap_core::spec::HeadKind;
 use actionmap_core::{
     ActionLayout, Axis, AxisNorm, Decoder, Grid3, GripperMap, HeadSpec as CoreSpec, InputMode,
+    SlotLogits,
 };
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -111,8 +112,8 @@ impl HeadSpec {
         layout: &str,
         q01: Vec<f32>,
         q99: Vec<f32>,
-        chunk: u16,
-        in_dim: u32,
+        chunk: usize,
+        in_dim: usize,
         kind: &str,
         trans_grid: [usize; 3],
         rot_grid: [usize; 3],
@@ -124,10 +125,10 @@ impl HeadSpec {
         grip_bins: Option<u8>,
         decoder: &str,
         per_observation: bool,
-        hidden: u32,
-        blocks: u8,
-        trans_hidden: u32,
-        rot_hidden: u32,
+        hidden: usize,
+        blocks: usize,
+        trans_hidden: usize,
+        rot_hidden: usize,
     ) -> PyResult<Self> {
         let layout: ActionLayout = layout
             .parse()
@@ -141,51 +142,38 @@ impl HeadSpec {
                 )))
             }
         };
-        let heatmap = kind == HeadKind::Heatmap;
-        let pad = pad.unwrap_or(actionmap_core::norm::DEFAULT_PAD_SIGMAS * sigma);
-        let grid = |axis: PyResult<Axis>, n| -> PyResult<Grid3> {
-            Grid3::cube(axis?, n).map_err(|e| error::core("grid", e))
-        };
-        let trans = grid(
-            Axis::padded(pad, 1).map_err(|e| error::core("pad", e)),
-            trans_grid,
-        )?;
-        let rot = match layout.rot() {
-            Some(_) => Some(grid(
-                Axis::padded(0.0, 1)
-                    .map(|a| a.periodic(rot_periodic))
-                    .map_err(|e| error::core("rotation grid", e)),
-                rot_grid,
-            )?),
-            None => None,
-        };
-        HeadSpec::new(CoreSpec {
-            kind,
-            layout,
-            norm: norms(&q01, &q99)?,
-            trans_grid: trans,
-            rot_grid: rot,
-            sigma_trans: sigma,
-            sigma_rot: sigma_rot.unwrap_or(sigma),
-            pad,
-            gripper: GripperMap {
+        let mut b = CoreSpec::builder(kind, layout)
+            .norm(norms(&q01, &q99)?)
+            .trans_shape(trans_grid)
+            .sigma_trans(sigma)
+            .sigma_rot(sigma_rot.unwrap_or(sigma))
+            .gripper(GripperMap {
                 open: gripper.0,
                 close: gripper.1,
-            },
-            grip_bins: grip_bins.unwrap_or(u8::from(heatmap && layout.grip().is_some())),
-            decoder: parse(decoder)?,
-            chunk,
-            input: if per_observation {
+            })
+            .decoder(parse(decoder)?)
+            .chunk(chunk)
+            .input(if per_observation {
                 InputMode::PerObservation
             } else {
                 InputMode::PerSlot
-            },
-            in_dim,
-            hidden,
-            blocks,
-            trans_hidden: if heatmap { trans_hidden } else { 0 },
-            rot_hidden: if heatmap { rot_hidden } else { 0 },
-        })
+            })
+            .input_dim(in_dim)
+            .widths(hidden, blocks, trans_hidden, rot_hidden);
+        if let Some(p) = pad {
+            b = b.pad(p);
+        }
+        if let Some(n) = grip_bins {
+            b = b.grip_bins(n);
+        }
+        if layout.rot().is_some() {
+            let axis = Axis::padded(0.0, 1)
+                .map(|a| a.periodic(rot_periodic))
+                .map_err(|e| error::core("rotation grid", e))?;
+            let g = Grid3::cube(axis, rot_grid).map_err(|e| error::core("rotation grid", e))?;
+            b = b.rot_grid(g);
+        }
+        HeadSpec::new(b.build().map_err(|e| error::core("head spec", e))?)
     }
 
     /// The core's small example head (`xyz g`, 8x8x4 grid, H = 8, T = 2).
@@ -587,7 +575,15 @@ pub fn decode_slices(
         let mut out = Vec::with_capacity(rows * s.layout.dim());
         for i in 0..rows {
             let a = s
-                .decode_action(d, row(t, i, nt), row(r, i, nr), row(g, i, ng), scratch)
+                .decode_action(
+                    d,
+                    SlotLogits {
+                        trans: row(t, i, nt),
+                        rot: row(r, i, nr),
+                        grip: row(g, i, ng),
+                    },
+                    scratch,
+                )
                 .map_err(|e| (i, e))?;
             out.extend_from_slice(a.as_slice());
         }

@@ -14,11 +14,9 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def _cargo_build() -> Path:
-    subprocess.run(
-        ["cargo", "build", "--release", "-q", "-p", "actionmap-trainer", "--bin", "trainer",
-         "--example", "loss_grad"],
-        cwd=ROOT, check=True,
-    )
+    for args in (["-p", "actionmap-cli", "--bin", "trainer"],
+                 ["-p", "actionmap-trainer", "--example", "loss_grad"]):
+        subprocess.run(["cargo", "build", "--release", "-q", *args], cwd=ROOT, check=True)
     out = os.environ.get("CARGO_TARGET_DIR", str(ROOT / "target"))
     return Path(out) / "release"
 

@@ -11,13 +11,14 @@ use std::collections::HashMap;
 use std::path::Path;
 use std::process::ExitCode;
 
-use actionmap_trainer::data::Dataset;
-use actionmap_trainer::model::Cache;
-use actionmap_trainer::train::{gather, read_weights};
+use actionmap_host::{weights, Dataset};
+use actionmap_trainer::batch::gather;
+use actionmap_trainer::model::{Cache, Model};
 use safetensors::tensor::{Dtype, TensorView};
 
 fn run(head: &Path, features: &Path, out: &Path) -> Result<(), String> {
-    let model = read_weights(head).map_err(|e| e.to_string())?;
+    let w = weights::read(head).map_err(|e| e.to_string())?;
+    let model = Model::from_params(w.spec, w.params).map_err(|e| e.to_string())?;
     let ds = Dataset::open(features).map_err(|e| e.to_string())?;
     let idx: Vec<usize> = (0..ds.n).collect();
     let g = gather(&ds, &idx);
@@ -42,7 +43,7 @@ fn run(head: &Path, features: &Path, out: &Path) -> Result<(), String> {
         .map_err(|e| e.to_string())?;
     let bytes = safetensors::serialize(views, None::<HashMap<String, String>>)
         .map_err(|e| e.to_string())?;
-    actionmap_trainer::io::write_atomic(out, &bytes).map_err(|e| format!("{}: {e}", out.display()))
+    actionmap_host::atomic::write_atomic(out, &bytes).map_err(|e| format!("{}: {e}", out.display()))
 }
 
 fn main() -> ExitCode {
