@@ -160,6 +160,24 @@ class Head:
     def predict(self, features: ArrayLike, decoder: Optional[str] = None) -> F32:
         """Actions `[..., T, D]` in robot units."""
 
+class Dataset:
+    """A features file opened by the host crate (memory-mapped; presence, dtypes, shapes and
+    finiteness checked on open, as `trainer fit` checks them)."""
+
+    def __init__(self, path: Path) -> None: ...
+    n: int
+    t: int
+    h: int
+    d: int
+    per_slot: bool
+    task: list[int]
+    episode: list[int]
+    metadata: dict[str, str]
+    def features(self, rows: Sequence[int]) -> F32:
+        """Features of `rows` as float32, `[len(rows), T, H]` or `[len(rows), H]`."""
+    def actions(self, rows: Optional[Sequence[int]] = None) -> F32:
+        """Action chunks of `rows` (all by default), `[len(rows), T, D]`."""
+
 def decode(logits: ArrayLike, grid: Grid, decoder: str = "topk:10:1.0") -> F32:
     """Heatmap logits `[..., bins]` to points `[..., 3]` in normalized units."""
 

@@ -11,6 +11,7 @@ reading it back in batches.
 `FeaturesWriter` streams rows to one spill file per tensor and assembles the safetensors file at
 `close`, so a dataset larger than RAM is written with memory for one chunk; the output appears
 atomically (temporary file, fsync, rename) and an error leaves any existing file untouched.
+`FeaturesFile` reads it through the host crate's `Dataset`, the trainer's own reader.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from pathlib import Path
 import ml_dtypes
 import numpy as np
 
+from . import _native
 from ._native import ActionMapError
 
 _FEATURE_DTYPES = {
@@ -197,71 +199,27 @@ class FeaturesWriter:
 
 
 class FeaturesFile:
-    """A features file opened for batches (memory-mapped by safetensors): shapes and dtypes
-    checked on open, finiteness checked on every batch read."""
+    """A features file for training in batches: opened by the host crate (`_native.Dataset`,
+    memory-mapped, every tensor checked on open exactly as `trainer fit` checks it), rows handed
+    out as float32 torch tensors."""
 
     def __init__(self, path):
-        from safetensors import safe_open
-
         self.path = Path(path)
-        try:
-            self._f = safe_open(str(self.path), framework="pt")
-        except Exception as e:  # the parser's own error types vary by version
-            raise ActionMapError(f"{self.path}: not a readable safetensors file: {e}") from e
-        names = set(self._f.keys())
-        for need in ("features", "actions"):
-            if need not in names:
-                raise ActionMapError(f"{self.path}: missing tensor `{need}`")
-        self.metadata = self._f.metadata() or {}
-        self._features = self._f.get_slice("features")
-        self._actions = self._f.get_slice("actions")
-        a_shape = tuple(self._actions.get_shape())
-        f_shape = tuple(self._features.get_shape())
-        if self._actions.get_dtype() != "F32" or len(a_shape) != 3 or 0 in a_shape:
-            raise ActionMapError(
-                f"{self.path}: `actions` is {self._actions.get_dtype()} {list(a_shape)}, expected [N, T, D] F32"
-            )
-        self.n, self.t, self.d = a_shape
-        if self._features.get_dtype() not in ("F32", "BF16", "F16"):
-            raise ActionMapError(
-                f"{self.path}: `features` has dtype {self._features.get_dtype()}, expected F32, BF16 or F16"
-            )
-        if f_shape[:1] != (self.n,) or len(f_shape) not in (2, 3) or (len(f_shape) == 3 and f_shape[1] != self.t):
-            raise ActionMapError(
-                f"{self.path}: `features` shape {list(f_shape)} must be [{self.n}, {self.t}, H] or [{self.n}, H]"
-            )
-        acts = self._actions[:]
-        bad = (~acts.isfinite()).nonzero()
-        if len(bad):
-            raise ActionMapError(f"{self.path}: `actions` has a non-finite value at index {bad[0].tolist()}")
-        self.per_slot = len(f_shape) == 3
-        self.h = f_shape[-1]
-        self.task = self._ids("task", np.zeros(self.n, np.int64))
-        self.episode = self._ids("episode", np.arange(self.n, dtype=np.int64))
+        self._ds = _native.Dataset(self.path)
+        self.n, self.t, self.h, self.d = self._ds.n, self._ds.t, self._ds.h, self._ds.d
+        self.per_slot = self._ds.per_slot
+        self.task = np.asarray(self._ds.task, np.int64)
+        self.episode = np.asarray(self._ds.episode, np.int64)
+        self.metadata = self._ds.metadata
 
-    def _ids(self, name: str, default: np.ndarray) -> np.ndarray:
-        if name not in set(self._f.keys()):
-            return default
-        t = self._f.get_tensor(name)
-        if tuple(t.shape) != (self.n,) or t.dtype.is_floating_point:
-            raise ActionMapError(f"{self.path}: `{name}` is {t.dtype} {list(t.shape)}, expected [{self.n}] integers")
-        return t.numpy().astype(np.int64)
+    def features(self, rows):
+        """Features of `rows`, `[len(rows), T, H]` or `[len(rows), H]`, a float32 torch tensor."""
+        import torch
+
+        return torch.from_numpy(self._ds.features([int(i) for i in rows]))
 
     def actions(self, rows=None):
         """Actions `[len(rows), T, D]` (all rows by default), a float32 torch tensor."""
         import torch
 
-        if rows is None:
-            return self._actions[:]
-        return torch.stack([self._actions[int(i)] for i in rows]) if len(rows) else torch.zeros(0, self.t, self.d)
-
-    def features(self, rows):
-        """Features of `rows` as a float32 torch tensor, checked finite."""
-        import torch
-
-        x = torch.stack([self._features[int(i)] for i in rows]).to(torch.float32)
-        bad = (~torch.isfinite(x)).nonzero()
-        if len(bad):
-            at = [int(rows[int(bad[0, 0])])] + [int(v) for v in bad[0, 1:]]
-            raise ActionMapError(f"{self.path}: `features` has a non-finite value at index {at}")
-        return x
+        return torch.from_numpy(self._ds.actions(None if rows is None else [int(i) for i in rows]))

@@ -8,6 +8,7 @@
 use pyo3::prelude::*;
 
 mod arrays;
+mod dataset;
 mod decode;
 mod error;
 mod grid;
@@ -22,6 +23,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<grid::Grid>()?;
     m.add_class::<spec::HeadSpec>()?;
     m.add_class::<head::Head>()?;
+    m.add_class::<dataset::Dataset>()?;
     m.add_function(wrap_pyfunction!(decode::decode, m)?)?;
     m.add_function(wrap_pyfunction!(decode::confidence, m)?)?;
     m.add_function(wrap_pyfunction!(decode::parse_decoder, m)?)?;

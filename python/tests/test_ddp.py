@@ -78,4 +78,4 @@ def test_bad_flags_are_clear_errors(features, tmp_path):
     assert r.returncode == 2 and "expected three positive sizes" in r.stderr
     r = subprocess.run([sys.executable, "-m", "actionmap.torch.train", str(tmp_path / "missing.safetensors")],
                        capture_output=True, text=True)
-    assert r.returncode == 1 and "missing.safetensors: not a readable safetensors file" in r.stderr
+    assert r.returncode == 1 and "missing.safetensors: No such file or directory" in r.stderr

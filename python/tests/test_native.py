@@ -198,3 +198,20 @@ def test_stubs_and_docstrings_cover_the_native_module():
             assert set(members) == classes[name], name
             for attr, member in members.items():
                 assert member.__doc__, f"{name}.{attr}"
+
+
+def test_features_file_is_checked_by_the_trainers_reader(tmp_path):
+    from actionmap.features import FeaturesFile
+
+    x = np.zeros((4, 2, 5), np.float32)
+    x[2, 1, 3] = np.nan
+    save_file({"features": x, "actions": np.zeros((4, 2, 3), np.float32)}, str(tmp_path / "f.safetensors"))
+    with pytest.raises(ActionMapError, match=r"tensor `features` has a non-finite value NaN at index \[2, 1, 3\]"):
+        FeaturesFile(tmp_path / "f.safetensors")
+    x[2, 1, 3] = 1.5
+    save_file({"features": x, "actions": np.zeros((4, 2, 3), np.float32)}, str(tmp_path / "f.safetensors"))
+    f = FeaturesFile(tmp_path / "f.safetensors")
+    assert (f.n, f.t, f.h, f.d, f.per_slot) == (4, 2, 5, 3, True)
+    assert float(f.features([2])[0, 1, 3]) == 1.5 and f.episode.tolist() == [0, 1, 2, 3]
+    with pytest.raises(ActionMapError, match=r"row 4 out of range 0..4"):
+        f.features([4])
