@@ -31,8 +31,13 @@ pub enum RequestError {
         limit: usize,
     },
     /// Bytes that do not decode as msgpack.
-    #[error("message is not msgpack: {0}")]
-    NotMsgpack(rmpv::decode::Error),
+    #[error("message is not msgpack: {problem} (at byte {offset})")]
+    Malformed {
+        /// Where the reader stopped.
+        offset: usize,
+        /// What it found there.
+        problem: &'static str,
+    },
     /// Bytes left over after one complete msgpack value.
     #[error("message has {0} bytes after its msgpack value")]
     TrailingBytes(usize),

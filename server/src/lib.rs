@@ -9,9 +9,10 @@
 //! port. The features come from one observation key, `[H]` for a per-observation head and
 //! `[T, H]` for a per-slot one, float32, float64 or float16.
 //!
-//! Modules: [`protocol`] (the msgpack-numpy codec), [`message`] (observation, reply, metadata),
+//! Modules: [`scan`] (a streaming msgpack reader), [`protocol`] (the msgpack-numpy codec), [`message`] (observation, reply, metadata),
 //! [`policy`] (head and decoder to actions, all math in `actionmap-core`), [`server`]
-//! (connections), [`error`]. The `trainer serve` command is [`serve`] behind a CLI.
+//! (connections), [`limits`] (connection cap, timeouts), [`auth`] (the optional API key),
+//! [`error`]. The `trainer serve` command is [`serve`] behind a CLI.
 //!
 //! ```
 //! use actionmap_core::HeadSpec;
@@ -29,12 +30,17 @@
 //! # }
 //! ```
 
+pub mod auth;
 pub mod error;
+pub mod limits;
 pub mod message;
 pub mod policy;
 pub mod protocol;
+pub mod scan;
 pub mod server;
 
+pub use auth::ApiKey;
 pub use error::{RequestError, ServeError};
+pub use limits::Limits;
 pub use policy::{Inference, Policy};
 pub use server::{serve, Config, Server};

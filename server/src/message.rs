@@ -8,28 +8,53 @@
 
 use actionmap_core::spec::HeadKind;
 use actionmap_core::{Confidence, InputMode};
-use rmpv::{Value, ValueRef};
+use std::fmt;
+
+use rmpv::Value;
 
 use crate::error::RequestError;
 use crate::policy::{Inference, Policy};
 use crate::protocol::{self, NdArray};
+use crate::scan::{Head, Reader};
 use crate::server::Config;
 
 /// Keys listed at most when an observation lacks the features key.
 const KEYS_SHOWN: usize = 16;
 
+/// Bytes of a key shown at most in that list.
+const KEY_CHARS: usize = 64;
+
 /// Reads the features under `key` from the observation `bytes`, checked against the shape
-/// `policy` takes; returns them row-major as f32.
+/// `policy` takes; returns them row-major as f32. The message is walked once in place: only the
+/// features' array is built, whatever else it holds.
 pub fn features(bytes: &[u8], key: &str, policy: &Policy) -> Result<Vec<f32>, RequestError> {
-    let value = protocol::decode(bytes)?;
-    let ValueRef::Map(map) = &value else {
-        return Err(RequestError::NotMap(protocol::kind(&value)));
+    let mut r = Reader::new(bytes);
+    let head = r.head()?;
+    let Head::Map(entries) = head else {
+        r.skip_contents(head, 0)?;
+        r.finish()?;
+        return Err(RequestError::NotMap(head.kind()));
     };
-    let found = protocol::get(map, key).ok_or_else(|| RequestError::MissingKey {
+    let depth = r.enter(0)?;
+    let mut found = None;
+    let mut keys = KeyList::default();
+    for _ in 0..entries {
+        let name = r.head()?;
+        r.skip_contents(name, depth)?;
+        keys.push(&name);
+        let value = r.head()?;
+        if found.is_none() && name.text() == Some(key.as_bytes()) {
+            found = Some(NdArray::read(&mut r, value, depth, key)?);
+        } else {
+            r.skip_contents(value, depth)?;
+        }
+    }
+    // A malformed message is refused as such, before what its content lacks.
+    r.finish()?;
+    let array = found.ok_or_else(|| RequestError::MissingKey {
         key: key.to_owned(),
-        present: key_list(map),
-    })?;
-    let array = NdArray::from_value(found, key)?;
+        present: keys.to_string(),
+    })??;
     let expected = policy.feature_shape();
     if array.shape != expected {
         return Err(RequestError::Shape {
@@ -45,23 +70,39 @@ pub fn features(bytes: &[u8], key: &str, policy: &Policy) -> Result<Vec<f32>, Re
     array.to_f32(key)
 }
 
-/// The observation's keys, quoted, for an error message.
-fn key_list(map: &[(ValueRef<'_>, ValueRef<'_>)]) -> String {
-    if map.is_empty() {
-        return "no keys".to_owned();
+/// The first few keys of an observation and how many there are, for an error message.
+#[derive(Debug, Default)]
+struct KeyList {
+    shown: Vec<String>,
+    count: usize,
+}
+
+impl KeyList {
+    fn push(&mut self, key: &Head<'_>) {
+        self.count += 1;
+        if self.shown.len() < KEYS_SHOWN {
+            self.shown.push(match key.text() {
+                Some(t) => {
+                    let t = String::from_utf8_lossy(t.get(..KEY_CHARS).unwrap_or(t));
+                    format!("{t:?}")
+                }
+                None => format!("a key that is {}", key.kind()),
+            });
+        }
     }
-    let mut names: Vec<String> = map
-        .iter()
-        .take(KEYS_SHOWN)
-        .map(|(k, _)| match protocol::text(k) {
-            Some(t) => format!("{:?}", String::from_utf8_lossy(t)),
-            None => format!("a key that is {}", protocol::kind(k)),
-        })
-        .collect();
-    if map.len() > KEYS_SHOWN {
-        names.push(format!("{} more", map.len() - KEYS_SHOWN));
+}
+
+impl fmt::Display for KeyList {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.count == 0 {
+            return f.write_str("no keys");
+        }
+        write!(f, "keys {}", self.shown.join(", "))?;
+        if self.count > self.shown.len() {
+            write!(f, ", {} more", self.count - self.shown.len())?;
+        }
+        Ok(())
     }
-    format!("keys {}", names.join(", "))
 }
 
 /// openpi's `server_timing`, in milliseconds.

@@ -3,30 +3,20 @@
 //! An array is the map `{b"__ndarray__": True, b"data": <bin>, b"dtype": "<f4", b"shape": [..]}`
 //! (C order, `dtype` is numpy's `dtype.str`). The client packs those field names as msgpack bin
 //! and its own dict keys as str, and its unpacker looks fields up by bytes, so lookups here accept
-//! either and [`f32_array`] writes bin field names. Decoding borrows from the message: a 16 MiB
-//! observation is not copied before its floats are converted.
+//! either and [`f32_array`] writes bin field names. Decoding walks the message in place
+//! ([`crate::scan`]) and borrows from it: a 16 MiB observation is not copied before its floats
+//! are converted, and nothing but the features' own array is built.
 
-use rmpv::{Value, ValueRef};
+use rmpv::Value;
 
 use crate::error::RequestError;
-
-/// Deepest nesting accepted in a message; observations are a few levels deep, and the bound
-/// keeps the decoder's recursion far from the stack's end.
-pub const MAX_DEPTH: usize = 32;
+use crate::scan::{Head, Reader};
 
 /// The dtypes the server reads, as numpy writes them (`dtype.str`).
 pub const DTYPES: [&str; 6] = ["<f4", "<f8", "<f2", ">f4", ">f8", ">f2"];
 
-/// Decodes one msgpack value that fills `bytes` exactly.
-pub fn decode(bytes: &[u8]) -> Result<ValueRef<'_>, RequestError> {
-    let mut rest = bytes;
-    let value = rmpv::decode::read_value_ref_with_max_depth(&mut rest, MAX_DEPTH)
-        .map_err(RequestError::NotMsgpack)?;
-    if !rest.is_empty() {
-        return Err(RequestError::TrailingBytes(rest.len()));
-    }
-    Ok(value)
-}
+/// Most dimensions an ndarray's `shape` may list (numpy's own limit is 64).
+pub const MAX_DIMS: usize = 64;
 
 /// Serializes `value`.
 pub fn encode(value: &Value) -> Vec<u8> {
@@ -34,38 +24,6 @@ pub fn encode(value: &Value) -> Vec<u8> {
     // A Vec's io::Write never fails, so neither does writing into it.
     let _ = rmpv::encode::write_value(&mut out, value);
     out
-}
-
-/// The bytes of a str or bin value (map keys and the `dtype` field may be either).
-pub fn text<'v>(value: &'v ValueRef<'_>) -> Option<&'v [u8]> {
-    match value {
-        ValueRef::String(s) => Some(s.as_bytes()),
-        ValueRef::Binary(b) => Some(b),
-        _ => None,
-    }
-}
-
-/// The value under `key` in a map whose keys may be str or bin.
-pub fn get<'v, 'a>(map: &'v [(ValueRef<'a>, ValueRef<'a>)], key: &str) -> Option<&'v ValueRef<'a>> {
-    map.iter()
-        .find(|(k, _)| text(k) == Some(key.as_bytes()))
-        .map(|(_, v)| v)
-}
-
-/// The msgpack type of `value`, for error messages.
-pub fn kind(value: &ValueRef<'_>) -> &'static str {
-    match value {
-        ValueRef::Nil => "nil",
-        ValueRef::Boolean(_) => "a boolean",
-        ValueRef::Integer(_) => "an integer",
-        ValueRef::F32(_) | ValueRef::F64(_) => "a float",
-        ValueRef::String(_) => "a string",
-        ValueRef::Binary(_) => "bytes",
-        ValueRef::Array(_) => "an array",
-        ValueRef::Map(m) if get(m, "__npgeneric__").is_some() => "a numpy scalar",
-        ValueRef::Map(_) => "a map",
-        ValueRef::Ext(..) => "an extension value",
-    }
 }
 
 /// A float element type and its byte order.
@@ -116,58 +74,86 @@ impl Dtype {
     }
 }
 
-/// A float ndarray borrowed from a message, its size checked against its shape.
-#[derive(Debug, Clone)]
-pub struct NdArray<'a> {
-    dtype: Dtype,
-    /// Dimensions, C order.
-    pub shape: Vec<usize>,
-    data: &'a [u8],
+/// What an ndarray map's fields held (of a field given twice, the first).
+#[derive(Debug, Default)]
+struct Fields<'a> {
+    ndarray: bool,
+    npgeneric: bool,
+    dtype: Option<Result<&'a [u8], &'static str>>,
+    shape: Option<Result<Vec<usize>, &'static str>>,
+    data: Option<Result<&'a [u8], &'static str>>,
 }
 
-impl<'a> NdArray<'a> {
-    /// Reads the msgpack-numpy map `value`, found under `key` (named in errors).
-    pub fn from_value(value: &ValueRef<'a>, key: &str) -> Result<NdArray<'a>, RequestError> {
-        let not_array = || RequestError::NotNdarray {
-            key: key.to_owned(),
-            got: kind(value),
-        };
-        let ValueRef::Map(map) = value else {
-            return Err(not_array());
-        };
-        if get(map, "__ndarray__").is_none() {
-            return Err(not_array());
+impl<'a> Fields<'a> {
+    /// Records field `name`, whose value's header is `value`, and consumes the value.
+    fn take(
+        &mut self,
+        name: Option<&[u8]>,
+        value: Head<'a>,
+        r: &mut Reader<'a>,
+        depth: usize,
+    ) -> Result<(), RequestError> {
+        match name {
+            Some(b"__ndarray__") => self.ndarray = true,
+            Some(b"__npgeneric__") => self.npgeneric = true,
+            Some(b"dtype") if self.dtype.is_none() => {
+                self.dtype = Some(value.text().ok_or("is not a string"));
+            }
+            Some(b"data") if self.data.is_none() => {
+                self.data = Some(match value {
+                    Head::Bin(b) => Ok(b),
+                    _ => Err("is not bytes"),
+                });
+            }
+            Some(b"shape") if self.shape.is_none() => {
+                if let Head::Array(n) = value {
+                    self.shape = Some(shape(r, n, depth)?);
+                    return Ok(());
+                }
+                self.shape = Some(Err("is not an array"));
+            }
+            _ => {}
+        }
+        r.skip_contents(value, depth)
+    }
+
+    /// The array, or what is wrong with it, checked in the order a reader would: is it an
+    /// ndarray at all, then dtype, shape, data and their sizes.
+    fn into_array(self, key: &str) -> Result<NdArray<'a>, RequestError> {
+        if !self.ndarray {
+            return Err(RequestError::NotNdarray {
+                key: key.to_owned(),
+                got: if self.npgeneric {
+                    "a numpy scalar"
+                } else {
+                    "a map"
+                },
+            });
         }
         let field = |name: &'static str, problem: &'static str| RequestError::BadNdarray {
             key: key.to_owned(),
             field: name,
             problem,
         };
-        let dtype = match get(map, "dtype") {
-            Some(v) => text(v).ok_or_else(|| field("dtype", "is not a string"))?,
-            None => return Err(field("dtype", "is missing")),
-        };
+        let dtype = self
+            .dtype
+            .ok_or("is missing")
+            .and_then(|d| d)
+            .map_err(|p| field("dtype", p))?;
         let dtype = Dtype::parse(dtype).ok_or_else(|| RequestError::Dtype {
             key: key.to_owned(),
-            dtype: String::from_utf8_lossy(dtype).into_owned(),
+            dtype: String::from_utf8_lossy(dtype.get(..64).unwrap_or(dtype)).into_owned(),
         })?;
-        let shape = match get(map, "shape") {
-            Some(ValueRef::Array(dims)) => dims
-                .iter()
-                .map(|d| match d {
-                    ValueRef::Integer(n) => n.as_u64().and_then(|n| usize::try_from(n).ok()),
-                    _ => None,
-                })
-                .collect::<Option<Vec<usize>>>()
-                .ok_or_else(|| field("shape", "holds something other than sizes"))?,
-            Some(_) => return Err(field("shape", "is not an array")),
-            None => return Err(field("shape", "is missing")),
-        };
-        let data = match get(map, "data") {
-            Some(ValueRef::Binary(b)) => *b,
-            Some(_) => return Err(field("data", "is not bytes")),
-            None => return Err(field("data", "is missing")),
-        };
+        let shape = self
+            .shape
+            .ok_or("is missing")
+            .and_then(|s| s)
+            .map_err(|p| field("shape", p))?;
+        let data = self
+            .data
+            .ok_or("is missing")
+            .and_then(|d| d)
+            .map_err(|p| field("data", p))?;
         let expected = shape
             .iter()
             .try_fold(dtype.size(), |n, &d| n.checked_mul(d))
@@ -181,6 +167,71 @@ impl<'a> NdArray<'a> {
             });
         }
         Ok(NdArray { dtype, shape, data })
+    }
+}
+
+/// The `n` sizes of a `shape` array (at most [`MAX_DIMS`] kept; more is an error), consumed.
+fn shape(
+    r: &mut Reader<'_>,
+    n: usize,
+    depth: usize,
+) -> Result<Result<Vec<usize>, &'static str>, RequestError> {
+    let inner = r.enter(depth)?;
+    let mut dims = Ok(Vec::with_capacity(n.min(MAX_DIMS)));
+    for _ in 0..n {
+        let head = r.head()?;
+        r.skip_contents(head, inner)?;
+        if let Ok(d) = &mut dims {
+            match head {
+                Head::Int(Some(v)) if d.len() < MAX_DIMS => match usize::try_from(v) {
+                    Ok(v) => d.push(v),
+                    Err(_) => dims = Err("holds something other than sizes"),
+                },
+                Head::Int(Some(_)) => dims = Err("has more than 64 dimensions"),
+                _ => dims = Err("holds something other than sizes"),
+            }
+        }
+    }
+    Ok(dims)
+}
+
+/// A float ndarray borrowed from a message, its size checked against its shape.
+#[derive(Debug, Clone)]
+pub struct NdArray<'a> {
+    dtype: Dtype,
+    /// Dimensions, C order.
+    pub shape: Vec<usize>,
+    data: &'a [u8],
+}
+
+impl<'a> NdArray<'a> {
+    /// Reads the value whose header `head` was just read from `r` at nesting `depth`, found
+    /// under `key` (named in errors). The whole value is consumed even when it is not a valid
+    /// ndarray: a malformed message is an `Err` of the outer result, a well-formed value that is
+    /// not an ndarray the inner one.
+    #[allow(clippy::type_complexity)]
+    pub fn read(
+        r: &mut Reader<'a>,
+        head: Head<'a>,
+        depth: usize,
+        key: &str,
+    ) -> Result<Result<NdArray<'a>, RequestError>, RequestError> {
+        let Head::Map(entries) = head else {
+            r.skip_contents(head, depth)?;
+            return Ok(Err(RequestError::NotNdarray {
+                key: key.to_owned(),
+                got: head.kind(),
+            }));
+        };
+        let inner = r.enter(depth)?;
+        let mut fields = Fields::default();
+        for _ in 0..entries {
+            let name = r.head()?;
+            r.skip_contents(name, inner)?;
+            let value = r.head()?;
+            fields.take(name.text(), value, r, inner)?;
+        }
+        Ok(fields.into_array(key))
     }
 
     /// The elements as f32, C order; a NaN, an infinity or a value beyond f32's range is an

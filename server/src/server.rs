@@ -6,6 +6,12 @@
 //! Each session answers its requests in order, and runs each request's decoding, inference and
 //! encoding on tokio's blocking pool with buffers it owns, so the reactor only moves bytes and
 //! clients progress in parallel.
+//!
+//! What a client may cost is bounded ([`Limits`]): at most `max_connections` are served at once
+//! (the next gets a websocket close, 1013, saying so, and as many again past that are dropped
+//! unanswered), the HTTP handshake must finish within `handshake_timeout`, and a session that
+//! sends nothing (nor takes its replies) for `idle_timeout` is closed. With an API key, an
+//! upgrade request without `Authorization: Api-Key <key>` gets HTTP 401 and no websocket.
 
 use std::convert::Infallible;
 use std::future::Future;
@@ -17,7 +23,7 @@ use std::time::{Duration, Instant};
 use futures_util::{SinkExt, StreamExt};
 use http_body_util::Full;
 use hyper::body::{Bytes, Incoming};
-use hyper::header::{HeaderValue, UPGRADE};
+use hyper::header::{HeaderValue, UPGRADE, WWW_AUTHENTICATE};
 use hyper::{Request, Response, StatusCode};
 use hyper_tungstenite::tungstenite::error::CapacityError;
 use hyper_tungstenite::tungstenite::protocol::frame::coding::CloseCode;
@@ -27,7 +33,9 @@ use hyper_tungstenite::{HyperWebsocket, HyperWebsocketStream};
 use hyper_util::rt::TokioIo;
 use tokio::net::{TcpListener, TcpStream, ToSocketAddrs};
 
+use crate::auth::ApiKey;
 use crate::error::{RequestError, ServeError};
+use crate::limits::{Limits, Slot, Slots};
 use crate::message::{self, Timing};
 use crate::policy::{Policy, Scratch};
 use crate::protocol;
@@ -43,13 +51,17 @@ pub const HARD_LIMIT_FACTOR: usize = 4;
 /// How long the accept loop waits after a failed accept (say, out of file descriptors).
 const ACCEPT_BACKOFF: Duration = Duration::from_millis(100);
 
-/// What the server reads from each observation.
+/// What the server reads from each observation, and what it lets a client cost.
 #[derive(Debug, Clone)]
 pub struct Config {
     /// Observation key holding the features.
     pub obs_key: String,
     /// Largest message answered with actions; larger ones get an error.
     pub max_message_bytes: usize,
+    /// Connection cap and timeouts.
+    pub limits: Limits,
+    /// The key clients must present, if any.
+    pub api_key: Option<ApiKey>,
 }
 
 impl Default for Config {
@@ -57,6 +69,8 @@ impl Default for Config {
         Config {
             obs_key: "features".to_owned(),
             max_message_bytes: DEFAULT_MAX_MESSAGE_BYTES,
+            limits: Limits::default(),
+            api_key: None,
         }
     }
 }
@@ -74,6 +88,10 @@ struct Shared {
 pub struct Server {
     listener: TcpListener,
     shared: Arc<Shared>,
+    /// Connections being served.
+    served: Arc<Slots>,
+    /// Connections over the cap being told so.
+    refused: Arc<Slots>,
 }
 
 impl Server {
@@ -85,12 +103,18 @@ impl Server {
     ) -> io::Result<Server> {
         let listener = TcpListener::bind(addr).await?;
         let metadata = Bytes::from(protocol::encode(&message::metadata(&policy, &config)));
+        let max = config.limits.max_connections;
         let shared = Arc::new(Shared {
             policy,
             config,
             metadata,
         });
-        Ok(Server { listener, shared })
+        Ok(Server {
+            listener,
+            shared,
+            served: Slots::new(max),
+            refused: Slots::new(max),
+        })
     }
 
     /// The address bound.
@@ -107,7 +131,16 @@ impl Server {
                 () = &mut shutdown => return,
                 accepted = self.listener.accept() => match accepted {
                     Ok((stream, _)) => {
-                        tokio::spawn(connection(stream, Arc::clone(&self.shared)));
+                        let shared = Arc::clone(&self.shared);
+                        let admission = match self.served.acquire() {
+                            Some(slot) => Some((true, slot)),
+                            None => self.refused.acquire().map(|slot| (false, slot)),
+                        };
+                        if let Some((served, slot)) = admission {
+                            let admission = Admission { served, _slot: Arc::new(slot) };
+                            tokio::spawn(connection(stream, shared, admission));
+                        }
+                        // Past both caps the stream is dropped: closed unanswered.
                     }
                     Err(e) => {
                         eprintln!("actionmap-server: accept failed: {e}");
@@ -173,17 +206,28 @@ fn shutdown_signal() -> io::Result<impl Future<Output = ()>> {
     })
 }
 
-/// One TCP connection: HTTP until it upgrades.
-async fn connection(stream: TcpStream, shared: Arc<Shared>) {
+/// Whether a connection is served or only told that the server is full, and its slot, held
+/// for as long as the connection or its session lives.
+#[derive(Debug, Clone)]
+struct Admission {
+    served: bool,
+    _slot: Arc<Slot>,
+}
+
+/// One TCP connection: HTTP until it upgrades, within the handshake timeout.
+async fn connection(stream: TcpStream, shared: Arc<Shared>, admission: Admission) {
     // Requests and replies are single small messages: send each at once instead of letting
     // Nagle's algorithm hold it for the peer's delayed ACK.
     let _ = stream.set_nodelay(true);
-    let service = hyper::service::service_fn(move |req| route(req, Arc::clone(&shared)));
-    // An error here is this peer's (a reset, a malformed request) and ends only its connection.
-    let _ = hyper::server::conn::http1::Builder::new()
+    let timeout = shared.config.limits.handshake_timeout;
+    let service =
+        hyper::service::service_fn(move |req| route(req, Arc::clone(&shared), admission.clone()));
+    // An error here is this peer's (a reset, a malformed request) and ends only its connection;
+    // so does a handshake still unfinished at the timeout (a slow or silent peer).
+    let http = hyper::server::conn::http1::Builder::new()
         .serve_connection(TokioIo::new(stream), service)
-        .with_upgrades()
-        .await;
+        .with_upgrades();
+    let _ = tokio::time::timeout(timeout, http).await;
 }
 
 /// A plain-text response.
@@ -196,6 +240,7 @@ fn plain(status: StatusCode, body: String) -> Response<Full<Bytes>> {
 async fn route(
     mut request: Request<Incoming>,
     shared: Arc<Shared>,
+    admission: Admission,
 ) -> Result<Response<Full<Bytes>>, Infallible> {
     if request.uri().path() == "/healthz" {
         return Ok(plain(StatusCode::OK, "OK\n".to_owned()));
@@ -212,6 +257,20 @@ async fn route(
             .insert(UPGRADE, HeaderValue::from_static("websocket"));
         return Ok(response);
     }
+    if let Some(key) = &shared.config.api_key {
+        if !key.admits(request.headers()) {
+            let mut response = plain(
+                StatusCode::UNAUTHORIZED,
+                "this server requires an API key: send `Authorization: Api-Key <key>` \
+                 (openpi_client.WebsocketClientPolicy(..., api_key=KEY))\n"
+                    .to_owned(),
+            );
+            response
+                .headers_mut()
+                .insert(WWW_AUTHENTICATE, HeaderValue::from_static("Api-Key"));
+            return Ok(response);
+        }
+    }
     let hard = shared
         .config
         .max_message_bytes
@@ -221,33 +280,65 @@ async fn route(
         .max_frame_size(Some(hard));
     match hyper_tungstenite::upgrade(&mut request, Some(config)) {
         Ok((response, websocket)) => {
-            tokio::spawn(session(websocket, shared));
+            tokio::spawn(session(websocket, shared, admission));
             Ok(response)
         }
         Err(e) => Ok(plain(StatusCode::BAD_REQUEST, format!("{e}\n"))),
     }
 }
 
-/// One websocket client: metadata, then one reply per observation until it leaves.
-async fn session(websocket: HyperWebsocket, shared: Arc<Shared>) {
-    let Ok(mut ws) = websocket.await else {
+/// The close reason a client over the connection cap receives.
+pub fn full_reason(max_connections: usize) -> String {
+    format!(
+        "the server is at its connection limit ({max_connections}, --max-connections); \
+         try again later"
+    )
+}
+
+/// One websocket client: metadata, then one reply per observation until it leaves or idles
+/// past the timeout; a client over the connection cap is closed at once, with the reason.
+async fn session(websocket: HyperWebsocket, shared: Arc<Shared>, admission: Admission) {
+    let limits = shared.config.limits;
+    let Ok(Ok(mut ws)) = tokio::time::timeout(limits.handshake_timeout, websocket).await else {
         return;
     };
-    if ws
-        .send(Message::binary(shared.metadata.clone()))
-        .await
-        .is_err()
-    {
+    if !admission.served {
+        let frame = CloseFrame {
+            code: CloseCode::Again,
+            reason: full_reason(limits.max_connections).into(),
+        };
+        let _ = tokio::time::timeout(limits.handshake_timeout, ws.close(Some(frame))).await;
         return;
     }
-    let mut scratch = shared.policy.scratch();
+    let idle = limits.idle_timeout;
+    let sent = tokio::time::timeout(idle, ws.send(Message::binary(shared.metadata.clone()))).await;
+    if !matches!(sent, Ok(Ok(()))) {
+        return;
+    }
+    // The inference buffers, made on the first observation: an idle connection costs little.
+    let mut scratch: Option<Scratch> = None;
     let mut prev_total_ms = None;
-    while let Some(received) = ws.next().await {
+    loop {
+        let received = match tokio::time::timeout(idle, ws.next()).await {
+            Ok(Some(received)) => received,
+            Ok(None) => return,
+            Err(_) => {
+                let frame = CloseFrame {
+                    code: CloseCode::Normal,
+                    reason: idle_reason(idle).into(),
+                };
+                let _ = tokio::time::timeout(idle, ws.close(Some(frame))).await;
+                return;
+            }
+        };
         let arrived = Instant::now();
         let bytes = match received {
             Ok(Message::Binary(bytes)) => bytes,
             Ok(Message::Text(_)) | Err(WsError::Utf8(_)) => {
-                if send_error(&mut ws, &RequestError::TextFrame).await.is_err() {
+                if send_error(&mut ws, &RequestError::TextFrame, idle)
+                    .await
+                    .is_err()
+                {
                     return;
                 }
                 continue;
@@ -260,12 +351,12 @@ async fn session(websocket: HyperWebsocket, shared: Arc<Shared>) {
                     size,
                     limit: max_size,
                 };
-                let _ = send_error(&mut ws, &e).await;
+                let _ = send_error(&mut ws, &e, idle).await;
                 let frame = CloseFrame {
                     code: CloseCode::Size,
                     reason: "message too big".into(),
                 };
-                let _ = ws.close(Some(frame)).await;
+                let _ = tokio::time::timeout(idle, ws.close(Some(frame))).await;
                 return;
             }
             Err(_) => return,
@@ -278,27 +369,39 @@ async fn session(websocket: HyperWebsocket, shared: Arc<Shared>) {
             })
         } else {
             let job = Arc::clone(&shared);
+            let buffers = scratch.take();
             let work = tokio::task::spawn_blocking(move || {
-                let reply = respond(&job, &bytes, &mut scratch, prev_total_ms);
-                (scratch, reply)
+                let mut buffers = buffers.unwrap_or_else(|| job.policy.scratch());
+                let reply = respond(&job, &bytes, &mut buffers, prev_total_ms);
+                (buffers, reply)
             });
             // A panic in inference ends this session only.
             let Ok((back, reply)) = work.await else {
                 return;
             };
-            scratch = back;
+            scratch = Some(back);
             reply
         };
         let answered = match reply {
-            Ok(bytes) => ws.send(Message::binary(bytes)).await.map(|()| true),
-            Err(e) => send_error(&mut ws, &e).await.map(|()| false),
+            Ok(bytes) => send(&mut ws, Message::binary(bytes), idle)
+                .await
+                .map(|()| true),
+            Err(e) => send_error(&mut ws, &e, idle).await.map(|()| false),
         };
         match answered {
             Ok(true) => prev_total_ms = Some(millis(arrived.elapsed())),
             Ok(false) => {}
-            Err(_) => return,
+            Err(()) => return,
         }
     }
+}
+
+/// The close reason of a session idle for `idle`.
+pub fn idle_reason(idle: Duration) -> String {
+    format!(
+        "no message for {} s (--idle-timeout): closing",
+        idle.as_secs_f64()
+    )
 }
 
 /// Decodes one observation, runs the policy and encodes the reply.
@@ -319,9 +422,25 @@ fn respond(
     Ok(Bytes::from(protocol::encode(&reply)))
 }
 
+/// Sends `message`, unless the client takes longer than `timeout` to accept it.
+async fn send(
+    ws: &mut HyperWebsocketStream,
+    message: Message,
+    timeout: Duration,
+) -> Result<(), ()> {
+    match tokio::time::timeout(timeout, ws.send(message)).await {
+        Ok(Ok(())) => Ok(()),
+        _ => Err(()),
+    }
+}
+
 /// Sends `error` as a text frame, which openpi's client raises as an exception.
-async fn send_error(ws: &mut HyperWebsocketStream, error: &RequestError) -> Result<(), WsError> {
-    ws.send(Message::text(error.to_string())).await
+async fn send_error(
+    ws: &mut HyperWebsocketStream,
+    error: &RequestError,
+    timeout: Duration,
+) -> Result<(), ()> {
+    send(ws, Message::text(error.to_string()), timeout).await
 }
 
 fn millis(d: Duration) -> f64 {

@@ -241,6 +241,63 @@ fn garbage(s: &actionmap_core::HeadSpec) -> Vec<(&'static str, Vec<u8>, &'static
             arr("<f8", &[39], huge),
             "value 1e300 at index [5] is not a finite float32",
         ),
+        (
+            "an array announcing more values than it holds",
+            vec![0x81, 0xa1, b'x', 0xdd, 0x7f, 0xff, 0xff, 0xff, 0xc0],
+            "not msgpack: a container announces more values than the message holds (at byte 8)",
+        ),
+        (
+            "a map announcing more pairs than it holds",
+            vec![0xdf, 0x00, 0x01, 0x00, 0x00, 0xc0, 0xc0],
+            "not msgpack: a container announces more values than the message holds",
+        ),
+        (
+            "a string longer than the message",
+            vec![0x81, 0xdb, 0x00, 0x10, 0x00, 0x00, b's'],
+            "not msgpack: the message ends inside a value (at byte 6)",
+        ),
+        ("the reserved byte", vec![0x81, 0xc1, 0xc0], "the reserved byte 0xc1 (at byte 1)"),
+        (
+            "nested 40 levels deep",
+            {
+                let mut v = Value::from(1);
+                for _ in 0..40 {
+                    v = Value::Array(vec![v]);
+                }
+                observation("other", v)
+            },
+            "not msgpack: values nested more than 32 levels deep",
+        ),
+        (
+            "a million nils beside the features key",
+            observation("other", Value::Array(vec![Value::Nil; 1_000_000])),
+            "no key \"state\" (it has keys \"other\", \"prompt\")",
+        ),
+        (
+            "65 dimensions",
+            arr("<f4", &[1; 65], vec![0; 4]),
+            "field \"shape\" has more than 64 dimensions",
+        ),
+        (
+            "a negative size",
+            {
+                let Value::Map(mut m) = ndarray("<f4", &[39], f32_bytes(&f)) else {
+                    unreachable!()
+                };
+                for (k, v) in &mut m {
+                    if k.as_slice() == Some(b"shape".as_slice()) {
+                        *v = Value::Array(vec![Value::from(-39)]);
+                    }
+                }
+                observation("state", Value::Map(m))
+            },
+            "field \"shape\" holds something other than sizes",
+        ),
+        (
+            "a megabyte-long key",
+            observation(&"k".repeat(1 << 20), Value::from(1)),
+            "(it has keys \"kkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkkk\", \"prompt\")",
+        ),
     ]
 }
 
@@ -294,6 +351,7 @@ async fn a_message_over_the_limit_is_refused_and_the_session_goes_on() {
     let cfg = Config {
         obs_key: "state".to_owned(),
         max_message_bytes: 1000,
+        ..Config::default()
     };
     let srv = start(policy(&s, None), cfg).await;
     let (mut ws, _) = connect(srv.addr).await;
