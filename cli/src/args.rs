@@ -250,7 +250,43 @@ pub enum Cmd {
         /// Largest observation message answered, in bytes.
         #[arg(long, default_value_t = actionmap_server::server::DEFAULT_MAX_MESSAGE_BYTES)]
         max_message_bytes: usize,
+        /// Connections served at once; the next is closed with code 1013 and the reason.
+        #[arg(long, default_value_t = actionmap_server::limits::DEFAULT_MAX_CONNECTIONS,
+              value_parser = parse_count)]
+        max_connections: usize,
+        /// Seconds a connection has to finish its HTTP / websocket handshake.
+        #[arg(long, default_value_t = actionmap_server::limits::DEFAULT_HANDSHAKE_SECS as f64,
+              value_parser = parse_seconds)]
+        handshake_timeout: f64,
+        /// Seconds a session may send nothing (not even a ping) before it is closed.
+        #[arg(long, default_value_t = actionmap_server::limits::DEFAULT_IDLE_SECS as f64,
+              value_parser = parse_seconds)]
+        idle_timeout: f64,
+        /// Require `Authorization: Api-Key KEY` (openpi-client's `api_key`); prefer the
+        /// environment variable, which other local users cannot read in the process list.
+        #[arg(long, env = actionmap_server::auth::API_KEY_ENV, hide_env_values = true)]
+        api_key: Option<String>,
     },
+}
+
+/// A count of at least 1.
+pub fn parse_count(s: &str) -> Result<usize, String> {
+    match s.trim().parse::<usize>() {
+        Ok(0) => Err(format!("{s:?}: expected at least 1")),
+        Ok(n) => Ok(n),
+        Err(e) => Err(format!("{s:?}: {e}")),
+    }
+}
+
+/// A positive, finite number of seconds.
+pub fn parse_seconds(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 && v <= 1e9 => Ok(v),
+        Ok(_) => Err(format!(
+            "{s:?}: expected seconds, more than 0 and at most 1e9"
+        )),
+        Err(e) => Err(format!("{s:?}: {e}")),
+    }
 }
 
 pub fn parse_grid(s: &str) -> Result<[usize; 3], String> {

@@ -8,6 +8,7 @@ mod inspect;
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::time::Duration;
 
 use actionmap_core::spec::HeadKind;
 use actionmap_host::tensors::{self, Tensor};
@@ -15,7 +16,7 @@ use actionmap_host::Dataset;
 use actionmap_trainer::eval::{evaluate, predict, predict_with_logits};
 use actionmap_trainer::model::Model;
 use actionmap_trainer::train::Fitted;
-use actionmap_trainer::{fit, TrainError};
+use actionmap_trainer::{fit, interrupt, TrainError};
 use clap::Parser;
 
 use args::{Cli, Cmd, ExportFormat};
@@ -29,6 +30,16 @@ enum CliError {
     Serve(#[from] actionmap_server::ServeError),
     #[error("--threads: {0}")]
     Threads(#[from] rayon::ThreadPoolBuildError),
+    #[error("cannot handle SIGINT / SIGTERM: {0}")]
+    Signals(std::io::Error),
+    #[error(
+        "interrupted by {} after training finished: {head} is written, the evaluation skipped",
+        interrupt::name(*signal),
+        head = head.display()
+    )]
+    AfterFit { signal: i32, head: PathBuf },
+    #[error("--api-key / {env}: {0}", env = actionmap_server::auth::API_KEY_ENV)]
+    ApiKey(actionmap_server::auth::KeyError),
     #[error("{path}: {source}")]
     Json {
         path: PathBuf,
@@ -131,6 +142,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
             };
             let ds = Dataset::open(&path)?;
             let cfg = args::config(&a);
+            interrupt::install().map_err(CliError::Signals)?;
             let fitted = fit(&ds, &cfg)?;
             fitted.model.write(&a.output)?;
             let png = a.output.with_extension("loss.png");
@@ -156,6 +168,12 @@ fn run(cli: Cli) -> Result<(), CliError> {
             );
             if let Some(out) = &a.summary {
                 write_summary(out, &ds, &fitted)?;
+            }
+            if let Some(signal) = interrupt::pending() {
+                return Err(CliError::AfterFit {
+                    signal,
+                    head: a.output.clone(),
+                });
             }
             let eval_on = if fitted.split.val.is_empty() {
                 &fitted.split.train
@@ -336,6 +354,10 @@ fn run(cli: Cli) -> Result<(), CliError> {
             obs_key,
             decoder,
             max_message_bytes,
+            max_connections,
+            handshake_timeout,
+            idle_timeout,
+            api_key,
         } => {
             let policy = actionmap_server::Policy::load(&head, decoder)?;
             if decoder.is_some() && policy.decoder().is_none() {
@@ -344,9 +366,19 @@ fn run(cli: Cli) -> Result<(), CliError> {
                     head.display()
                 );
             }
+            let api_key = api_key
+                .map(actionmap_server::ApiKey::new)
+                .transpose()
+                .map_err(CliError::ApiKey)?;
             let config = actionmap_server::Config {
                 obs_key,
                 max_message_bytes,
+                limits: actionmap_server::Limits {
+                    max_connections,
+                    handshake_timeout: Duration::from_secs_f64(handshake_timeout),
+                    idle_timeout: Duration::from_secs_f64(idle_timeout),
+                },
+                api_key,
             };
             actionmap_server::serve(&host, port, policy, config, |addr| {
                 eprintln!("serving {} on ws://{addr}", head.display())
@@ -409,7 +441,13 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("trainer: {e}");
-            ExitCode::FAILURE
+            match e {
+                CliError::Train(TrainError::Interrupted { signal, .. })
+                | CliError::AfterFit { signal, .. } => {
+                    ExitCode::from(interrupt::exit_status(signal))
+                }
+                _ => ExitCode::FAILURE,
+            }
         }
     }
 }

@@ -93,16 +93,30 @@ impl AxisNorm {
     }
 }
 
+/// Where the `q`-quantile of `n` sorted values falls: the rank below it and the fraction of
+/// the way to the next rank (numpy's default linear interpolation); `None` for no values or `q`
+/// outside `[0, 1]`.
+pub fn quantile_rank(n: usize, q: f64) -> Option<(usize, f64)> {
+    if !(0.0..=1.0).contains(&q) || n == 0 {
+        return None;
+    }
+    let pos = q * (n - 1) as f64;
+    let lo = libm::floor(pos) as usize;
+    Some((lo, pos - lo as f64))
+}
+
+/// The quantile between the values `a` at its rank below and `b` at the next rank (`a` again
+/// when the rank below is the last), `frac` of the way.
+pub fn interpolate(a: f32, b: f32, frac: f64) -> f32 {
+    let (a, b) = (f64::from(a), f64::from(b));
+    (a + (b - a) * frac) as f32
+}
+
 /// The `q`-quantile of ascending-sorted data with linear interpolation (numpy's default), or
 /// `None` for empty data or `q` outside `[0, 1]`.
 pub fn quantile_sorted(sorted: &[f32], q: f64) -> Option<f32> {
-    if !(0.0..=1.0).contains(&q) || sorted.is_empty() {
-        return None;
-    }
-    let pos = q * (sorted.len() - 1) as f64;
-    let lo = libm::floor(pos) as usize;
-    let frac = pos - lo as f64;
-    let a = f64::from(*sorted.get(lo)?);
-    let b = f64::from(*sorted.get(lo + 1).unwrap_or(sorted.get(lo)?));
-    Some((a + (b - a) * frac) as f32)
+    let (lo, frac) = quantile_rank(sorted.len(), q)?;
+    let a = *sorted.get(lo)?;
+    let b = *sorted.get(lo + 1).unwrap_or(&a);
+    Some(interpolate(a, b, frac))
 }

@@ -308,14 +308,21 @@ impl Dataset {
                 });
             }
         }
-        let acts = self.all_actions();
-        if let Some(j) = acts.iter().position(|v| !v.is_finite()) {
-            return Err(DataError::NonFinite {
-                path: self.path.clone(),
-                tensor: "actions",
-                index: unravel(j, &[self.n, self.t, self.d]),
-                value: acts[j],
-            });
+        // Streamed from the map: a file larger than memory is checked without a copy.
+        let per = self.t * self.d;
+        for i in 0..self.n {
+            if let Some((j, v)) = self
+                .action_values(i)
+                .enumerate()
+                .find(|(_, v)| !v.is_finite())
+            {
+                return Err(DataError::NonFinite {
+                    path: self.path.clone(),
+                    tensor: "actions",
+                    index: unravel(i * per + j, &[self.n, self.t, self.d]),
+                    value: v,
+                });
+            }
         }
         Ok(())
     }
@@ -355,14 +362,18 @@ impl Dataset {
 
     /// Sample `i`'s action chunk `[T, D]` in robot units.
     pub fn actions_of(&self, i: usize) -> Vec<f32> {
+        self.action_values(i).collect()
+    }
+
+    /// Sample `i`'s action chunk `[T, D]`, read from the map one value at a time.
+    pub fn action_values(&self, i: usize) -> impl Iterator<Item = f32> + '_ {
         let per = self.t * self.d;
         self.mmap[self.actions + i * per * 4..][..per * 4]
             .chunks_exact(4)
             .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-            .collect()
     }
 
-    /// Every action, `[N * T * D]`.
+    /// Every action, `[N * T * D]`, copied into memory (a file's worth: for small files).
     pub fn all_actions(&self) -> Vec<f32> {
         self.mmap[self.actions..][..self.n * self.t * self.d * 4]
             .chunks_exact(4)

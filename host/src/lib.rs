@@ -6,6 +6,7 @@
 //! | [`aligned`] | a file's bytes at 4-byte alignment, for the core's in-place parse |
 //! | [`weights`] | the weights file: read (spec + parameters) and write, atomically |
 //! | [`features`] | the features file (`Dataset`, memory-mapped and validated) and its errors |
+//! | [`select`] | exact order statistics (the q01 / q99) of columns too large to hold, in two passes |
 //! | [`reference`] | the core's reference path: forward pass and every slot decoded |
 //! | [`tensors`] | plain safetensors outputs (predictions, logits) written and read back |
 //! | [`synthetic`] | the generated reaching task and its expert, the tests' task with a right answer |
@@ -20,6 +21,7 @@ pub mod atomic;
 pub mod canvas;
 pub mod features;
 pub mod reference;
+pub mod select;
 pub mod synthetic;
 pub mod tensors;
 pub mod weights;

@@ -84,6 +84,15 @@ fn bad(path: &Path, msg: impl std::fmt::Display) -> TrainError {
 
 /// Writes `state` to `path` atomically.
 pub fn save(state: &State, path: &Path) -> Result<(), TrainError> {
+    let bytes = encode(state).map_err(|e| bad(path, e))?;
+    actionmap_host::atomic::write_atomic(path, &bytes).map_err(|source| TrainError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// The checkpoint file's bytes for `state`.
+pub fn encode(state: &State) -> Result<Vec<u8>, String> {
     let meta = Meta {
         step: state.step,
         adam_t: state.opt.t,
@@ -99,30 +108,21 @@ pub fn save(state: &State, path: &Path) -> Result<(), TrainError> {
             stopped: state.stop.stopped,
         },
     };
-    let json = serde_json::to_string(&meta).map_err(|e| bad(path, e))?;
-    fn view(v: &[f32]) -> Result<TensorView<'_>, safetensors::SafeTensorError> {
+    let json = serde_json::to_string(&meta).map_err(|e| e.to_string())?;
+    fn view(v: &[f32]) -> Result<TensorView<'_>, String> {
         TensorView::new(Dtype::F32, vec![v.len()], bytemuck::cast_slice(v))
+            .map_err(|e| e.to_string())
     }
     let mut tensors = vec![
-        (
-            "params",
-            view(&state.model.params).map_err(|e| bad(path, e))?,
-        ),
-        ("adam_m", view(&state.opt.m).map_err(|e| bad(path, e))?),
-        ("adam_v", view(&state.opt.v).map_err(|e| bad(path, e))?),
+        ("params", view(&state.model.params)?),
+        ("adam_m", view(&state.opt.m)?),
+        ("adam_v", view(&state.opt.v)?),
     ];
     if !state.stop.best_params.is_empty() {
-        tensors.push((
-            "best_params",
-            view(&state.stop.best_params).map_err(|e| bad(path, e))?,
-        ));
+        tensors.push(("best_params", view(&state.stop.best_params)?));
     }
     let meta: HashMap<String, String> = [("actionmap_checkpoint".to_string(), json)].into();
-    let bytes = safetensors::serialize(tensors, Some(meta)).map_err(|e| bad(path, e))?;
-    actionmap_host::atomic::write_atomic(path, &bytes).map_err(|source| TrainError::Io {
-        path: path.to_path_buf(),
-        source,
-    })
+    safetensors::serialize(tensors, Some(meta)).map_err(|e| e.to_string())
 }
 
 /// Reads a checkpoint.
@@ -131,8 +131,13 @@ pub fn load(path: &Path) -> Result<State, TrainError> {
         path: path.to_path_buf(),
         source,
     })?;
-    let st = SafeTensors::deserialize(&bytes).map_err(|e| bad(path, e))?;
-    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| bad(path, e))?;
+    decode(&bytes, path)
+}
+
+/// Reads a checkpoint from its bytes; `path` names it in errors.
+pub fn decode(bytes: &[u8], path: &Path) -> Result<State, TrainError> {
+    let st = SafeTensors::deserialize(bytes).map_err(|e| bad(path, e))?;
+    let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| bad(path, e))?;
     let json = header
         .metadata()
         .as_ref()
@@ -177,6 +182,16 @@ pub fn load(path: &Path) -> Result<State, TrainError> {
             "the budget rule's best weights do not match its history",
         ));
     }
+    if meta.cursor > meta.order.len() {
+        return Err(bad(
+            path,
+            format!(
+                "sampler cursor {} is past its epoch of {} samples",
+                meta.cursor,
+                meta.order.len()
+            ),
+        ));
+    }
     let model = Model::from_params(meta.spec, params)?;
     Ok(State {
         model,
@@ -198,4 +213,13 @@ pub fn load(path: &Path) -> Result<State, TrainError> {
             stopped: meta.stopping.stopped,
         },
     })
+}
+
+/// Whether `state`'s epoch order is a permutation of the training samples `train`: anything
+/// else (a checkpoint of another split, or edited) would draw samples the split does not hold.
+pub fn samples_match(state: &State, train: &[usize]) -> bool {
+    let (mut a, mut b) = (state.order.clone(), train.to_vec());
+    a.sort_unstable();
+    b.sort_unstable();
+    a == b
 }

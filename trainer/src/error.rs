@@ -33,4 +33,23 @@ pub enum TrainError {
     /// A configuration that cannot work with this data.
     #[error("{0}")]
     Config(String),
+    /// SIGINT or SIGTERM stopped the fit after a whole step.
+    #[error(
+        "interrupted by {} after step {step} of {steps}: {}",
+        crate::interrupt::name(*signal),
+        match checkpoint {
+            Some(p) => format!("checkpoint written to {}; run the same command with --resume to continue", p.display()),
+            None => "no checkpoint path was given, so the progress is lost".to_owned(),
+        }
+    )]
+    Interrupted {
+        /// The signal's number.
+        signal: i32,
+        /// Steps done.
+        step: usize,
+        /// Steps asked for.
+        steps: usize,
+        /// Where the state went.
+        checkpoint: Option<PathBuf>,
+    },
 }

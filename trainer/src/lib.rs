@@ -25,6 +25,7 @@ pub mod config;
 pub mod error;
 pub mod eval;
 pub mod gemm;
+pub mod interrupt;
 pub mod layers;
 pub mod model;
 pub mod optim;

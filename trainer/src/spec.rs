@@ -1,8 +1,9 @@
 //! The head spec for a data set under a configuration: its action layout, exact q01 / q99
 //! per dimension over the training split, grids, widths.
 
-use actionmap_core::norm::quantile_sorted;
+use actionmap_core::norm::{interpolate, quantile_rank};
 use actionmap_core::{ActionLayout, AxisNorm, GripperMap, HeadSpec, InputMode};
+use actionmap_host::select::select;
 use actionmap_host::Dataset;
 
 use crate::config::FitConfig;
@@ -37,22 +38,37 @@ pub fn layout_of(ds: &Dataset, explicit: Option<ActionLayout>) -> Result<ActionL
     }
 }
 
-/// Exact per-dimension q01 / q99 over the given samples' action chunks.
+/// Exact per-dimension q01 / q99 over the given samples' action chunks, as a full sort would
+/// give them, in two passes over the memory-mapped actions ([`actionmap_host::select`]) rather
+/// than a copy of them.
 pub fn quantile_stats(ds: &Dataset, samples: &[usize]) -> Result<Vec<AxisNorm>, TrainError> {
-    let mut cols = vec![Vec::with_capacity(samples.len() * ds.t); ds.d];
-    for &i in samples {
-        for step in ds.actions_of(i).chunks_exact(ds.d) {
-            for (c, &v) in cols.iter_mut().zip(step) {
-                c.push(v);
+    let n = samples.len() * ds.t;
+    let (Some((lo01, f01)), Some((lo99, f99))) = (quantile_rank(n, 0.01), quantile_rank(n, 0.99))
+    else {
+        // No values: the identity range, as before any data.
+        return (0..ds.d).map(|_| Ok(AxisNorm::new(-1.0, 1.0)?)).collect();
+    };
+    let last = n - 1;
+    let ranks = [lo01, (lo01 + 1).min(last), lo99, (lo99 + 1).min(last)].map(|r| r as u64);
+    let d = ds.d;
+    let values = select(d, &ranks, |feed| {
+        for &i in samples {
+            for (j, v) in ds.action_values(i).enumerate() {
+                feed(j % d, v);
             }
         }
-    }
-    cols.into_iter()
-        .map(|mut c| {
-            c.sort_by(f32::total_cmp);
-            let q01 = quantile_sorted(&c, 0.01).unwrap_or(-1.0);
-            let q99 = quantile_sorted(&c, 0.99).unwrap_or(1.0);
-            Ok(AxisNorm::new(q01, q99)?)
+    });
+    values
+        .iter()
+        .map(|v| match v[..] {
+            [Some(a01), Some(b01), Some(a99), Some(b99)] => Ok(AxisNorm::new(
+                interpolate(a01, b01, f01),
+                interpolate(a99, b99, f99),
+            )?),
+            _ => Err(TrainError::Config(format!(
+                "{}: the actions changed while their quantiles were computed",
+                ds.path.display()
+            ))),
         })
         .collect()
 }

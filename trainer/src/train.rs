@@ -98,7 +98,7 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
     let resumed = match &cfg.checkpoint {
         Some(p) if cfg.resume && p.exists() => {
             let st = checkpoint::load(p)?;
-            if st.model.spec != spec || st.order.len() != sp.train.len() {
+            if st.model.spec != spec || !checkpoint::samples_match(&st, &sp.train) {
                 return Err(TrainError::Config(format!(
                     "{}: checkpoint was written for another head or data set; remove it or drop --resume",
                     p.display()
@@ -231,6 +231,29 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
                 stop,
                 ..
             } = state;
+        }
+        // A signal during the last step lets the fit finish: there is nothing left to resume.
+        if let Some(signal) = crate::interrupt::pending().filter(|_| !last) {
+            bar.abandon();
+            let state = checkpoint::State {
+                model,
+                opt,
+                step: step + 1,
+                rng: rng.state(),
+                order,
+                cursor,
+                curve,
+                stop,
+            };
+            if let Some(p) = &cfg.checkpoint {
+                checkpoint::save(&state, p)?;
+            }
+            return Err(TrainError::Interrupted {
+                signal,
+                step: step + 1,
+                steps: cfg.steps,
+                checkpoint: cfg.checkpoint.clone(),
+            });
         }
         let rate = (step + 1 - first) as f64 / start.elapsed().as_secs_f64().max(1e-9);
         bar.set_message(format!(

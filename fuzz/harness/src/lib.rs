@@ -1,4 +1,5 @@
-//! Bodies of the `actionmap-core` fuzz targets.
+//! Bodies of the ActionMap fuzz targets: the core's parsers and decoders, and the loaders that
+//! read untrusted bytes (features files, the server's observations, training checkpoints).
 //!
 //! The libFuzzer binaries in `fuzz/fuzz_targets/` are one-line wrappers around the functions
 //! here, so the seed writer (`write_seeds`) and the replayer (`replay`) run exactly the same
@@ -18,8 +19,23 @@ use actionmap_core::{
 };
 use actionmap_host::AlignedBytes;
 
+pub mod checkpoint;
+pub mod features_file;
+pub mod observation;
+
+pub use checkpoint::checkpoint;
+pub use features_file::features_file;
+pub use observation::observation;
+
 /// The fuzz targets, by name.
-pub const TARGETS: [&str; 3] = ["parse_weights", "decode_logits", "decoder_text"];
+pub const TARGETS: [&str; 6] = [
+    "parse_weights",
+    "decode_logits",
+    "decoder_text",
+    "features_file",
+    "observation",
+    "checkpoint",
+];
 
 /// Runs target `name` on `data`; `false` if there is no such target.
 pub fn run(name: &str, data: &[u8]) -> bool {
@@ -27,6 +43,9 @@ pub fn run(name: &str, data: &[u8]) -> bool {
         "parse_weights" => parse_weights(data),
         "decode_logits" => decode_logits(data),
         "decoder_text" => decoder_text(data),
+        "features_file" => features_file(data),
+        "observation" => observation(data),
+        "checkpoint" => checkpoint(data),
         _ => return false,
     }
     true
@@ -253,8 +272,14 @@ fn forward_and_decode(head: &Head<'_>) {
     }
 }
 
+/// The same floats bit for bit, except that any NaN equals any NaN: which operand's payload a
+/// NaN result carries depends on the instruction order the compiler picked (a weights file may
+/// hold NaN parameters).
 fn bitwise_eq(a: &[f32], b: &[f32]) -> bool {
-    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+    a.len() == b.len()
+        && a.iter()
+            .zip(b)
+            .all(|(x, y)| x.to_bits() == y.to_bits() || (x.is_nan() && y.is_nan()))
 }
 
 fn check_action(

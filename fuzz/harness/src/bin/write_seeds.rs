@@ -11,7 +11,13 @@ use actionmap_core::spec::HeadKind;
 use actionmap_core::{
     format, ActionLayout, Axis, AxisNorm, Decoder, Grid3, HeadSpec, InputMode, ABLATION,
 };
-use actionmap_fuzz_harness::{run, LogitsInput, TARGETS};
+use actionmap_fuzz_harness::{observation, run, LogitsInput, TARGETS};
+use actionmap_trainer::checkpoint::{self, State};
+use actionmap_trainer::model::Model;
+use actionmap_trainer::optim::AdamW;
+use actionmap_trainer::CurvePoint;
+use rmpv::Value;
+use safetensors::tensor::{Dtype, TensorView};
 
 type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
 
@@ -157,6 +163,156 @@ fn spec_seeds() -> Vec<Vec<u8>> {
     texts.into_iter().map(String::into_bytes).collect()
 }
 
+/// msgpack bytes of `v`.
+fn pack(v: &Value) -> Vec<u8> {
+    let mut out = Vec::new();
+    // Writing into a Vec cannot fail.
+    let _ = rmpv::encode::write_value(&mut out, v);
+    out
+}
+
+/// Observations as openpi's client packs them, valid in every dtype, and a few refusals.
+fn observation_seeds() -> Vec<Vec<u8>> {
+    let h = observation::spec().feature_len();
+    let floats: Vec<f64> = (0..h).map(|i| (i as f64 * 0.7).sin()).collect();
+    let b = |s: &str| Value::Binary(s.as_bytes().to_vec());
+    let array = |dtype: &str, data: Vec<u8>, shape: &[usize]| {
+        Value::Map(vec![
+            (b("__ndarray__"), Value::Boolean(true)),
+            (b("data"), Value::Binary(data)),
+            (b("dtype"), Value::from(dtype)),
+            (
+                b("shape"),
+                Value::Array(shape.iter().map(|&d| Value::from(d as u64)).collect()),
+            ),
+        ])
+    };
+    let obs = |v: Value| {
+        pack(&Value::Map(vec![
+            (Value::from("image"), Value::Binary(vec![7; 24])),
+            (Value::from(observation::KEY), v),
+            (Value::from("prompt"), Value::from("pick up the block")),
+        ]))
+    };
+    let f4: Vec<u8> = floats
+        .iter()
+        .flat_map(|&x| (x as f32).to_le_bytes())
+        .collect();
+    let f4be: Vec<u8> = floats
+        .iter()
+        .flat_map(|&x| (x as f32).to_be_bytes())
+        .collect();
+    let f8: Vec<u8> = floats.iter().flat_map(|&x| x.to_le_bytes()).collect();
+    let f2: Vec<u8> = floats
+        .iter()
+        .flat_map(|&x| half::f16::from_f64(x).to_le_bytes())
+        .collect();
+    let mut nan = f4.clone();
+    nan[4..8].copy_from_slice(&f32::NAN.to_le_bytes());
+    vec![
+        obs(array("<f4", f4.clone(), &[h])),
+        obs(array(">f4", f4be, &[h])),
+        obs(array("<f8", f8, &[h])),
+        obs(array("<f2", f2, &[h])),
+        obs(array("<f4", nan, &[h])),
+        obs(array("<f4", f4.clone(), &[1, h])),
+        obs(array("<i8", vec![0; 8 * h], &[h])),
+        obs(Value::Array(vec![Value::Nil; 64])),
+        obs(Value::Map(vec![(b("__npgeneric__"), Value::Boolean(true))])),
+        pack(&Value::Array(vec![Value::from(1), Value::F32(0.5)])),
+    ]
+}
+
+/// A features file of `n` samples: per-slot f32 or per-observation bf16 features, with ids.
+fn features_file_seed(n: usize, per_slot: bool, ids: bool) -> Result<Vec<u8>> {
+    let (t, h, d) = (2usize, 3usize, 4usize);
+    let feats: Vec<f32> = (0..n * if per_slot { t * h } else { h })
+        .map(|i| (i as f32 * 0.3).cos())
+        .collect();
+    let actions: Vec<f32> = (0..n * t * d).map(|i| (i as f32 * 0.11).sin()).collect();
+    let bf16: Vec<u8> = feats
+        .iter()
+        .flat_map(|&x| half::bf16::from_f32(x).to_le_bytes())
+        .collect();
+    let task: Vec<u8> = (0..n as i64).flat_map(|i| (i % 2).to_le_bytes()).collect();
+    let episode: Vec<u8> = (0..n as i32).flat_map(|i| (i / 2).to_le_bytes()).collect();
+    let mut tensors = vec![
+        (
+            "actions",
+            TensorView::new(Dtype::F32, vec![n, t, d], bytemuck::cast_slice(&actions))?,
+        ),
+        if per_slot {
+            (
+                "features",
+                TensorView::new(Dtype::F32, vec![n, t, h], bytemuck::cast_slice(&feats))?,
+            )
+        } else {
+            ("features", TensorView::new(Dtype::BF16, vec![n, h], &bf16)?)
+        },
+    ];
+    if ids {
+        tensors.push(("task", TensorView::new(Dtype::I64, vec![n], &task)?));
+        tensors.push(("episode", TensorView::new(Dtype::I32, vec![n], &episode)?));
+    }
+    let meta = [
+        ("layout".to_owned(), "xyz g".to_owned()),
+        ("gripper_open".to_owned(), "-1".to_owned()),
+        ("gripper_close".to_owned(), "0.6".to_owned()),
+    ]
+    .into_iter()
+    .collect();
+    Ok(safetensors::serialize(tensors, Some(meta))?)
+}
+
+fn features_seeds() -> Result<Vec<Vec<u8>>> {
+    Ok(vec![
+        features_file_seed(6, true, true)?,
+        features_file_seed(5, false, true)?,
+        features_file_seed(3, false, false)?,
+    ])
+}
+
+/// Checkpoints of a tiny heatmap head and a tiny L1 head, as a fit writes them.
+fn checkpoint_seeds() -> Result<Vec<Vec<u8>>> {
+    let heatmap = HeadSpec::builder(HeadKind::Heatmap, ActionLayout::XYZ_G)
+        .norm([AxisNorm::new(-0.5, 0.5)?; 4])
+        .trans_shape([3, 3, 2])
+        .chunk(2)
+        .input(InputMode::PerObservation)
+        .input_dim(3)
+        .widths(4, 1, 3, 0)
+        .build()?;
+    let l1 = heatmap
+        .clone()
+        .into_builder()
+        .kind(HeadKind::Regression)
+        .build()?;
+    let mut seeds = Vec::new();
+    for (spec, step) in [(heatmap, 3), (l1, 0)] {
+        let model = Model::init(spec, 1)?;
+        let mut opt = AdamW::new(model.params.len(), 0.01);
+        opt.t = step;
+        let curve = (1..=step as usize)
+            .map(|s| CurvePoint {
+                step: s,
+                train: 1.0 / s as f64,
+                val: (s == 3).then_some(0.5),
+            })
+            .collect();
+        let state = State {
+            model,
+            opt,
+            step: step as usize,
+            rng: 0x5EED,
+            order: vec![2, 0, 1, 3],
+            cursor: 1,
+            curve,
+        };
+        seeds.push(checkpoint::encode(&state)?);
+    }
+    Ok(seeds)
+}
+
 fn write(dir: &Path, seeds: &[Vec<u8>]) -> Result<()> {
     std::fs::create_dir_all(dir)?;
     for (i, s) in seeds.iter().enumerate() {
@@ -169,9 +325,9 @@ fn main() -> ExitCode {
     let root = std::env::args_os()
         .nth(1)
         .map_or_else(|| PathBuf::from("fuzz/corpus"), PathBuf::from);
-    let corpora = match weights_seeds() {
-        Ok(w) => [w, logits_seeds(), spec_seeds()],
-        Err(e) => {
+    let corpora = match (weights_seeds(), features_seeds(), checkpoint_seeds()) {
+        (Ok(w), Ok(f), Ok(c)) => [w, logits_seeds(), spec_seeds(), f, observation_seeds(), c],
+        (Err(e), _, _) | (_, Err(e), _) | (_, _, Err(e)) => {
             eprintln!("write_seeds: {e}");
             return ExitCode::FAILURE;
         }
