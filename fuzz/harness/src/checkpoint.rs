@@ -18,6 +18,9 @@ fn same(a: &State, b: &State) -> bool {
         && (a.step, a.rng, a.cursor) == (b.step, b.rng, b.cursor)
         && a.order == b.order
         && a.curve.len() == b.curve.len()
+        && a.stop.history.len() == b.stop.history.len()
+        && (a.stop.best, a.stop.stopped) == (b.stop.best, b.stop.stopped)
+        && bits(&a.stop.best_params) == bits(&b.stop.best_params)
 }
 
 /// See the module documentation.

@@ -15,6 +15,7 @@ use actionmap_fuzz_harness::{observation, run, LogitsInput, TARGETS};
 use actionmap_trainer::checkpoint::{self, State};
 use actionmap_trainer::model::Model;
 use actionmap_trainer::optim::AdamW;
+use actionmap_trainer::stopping::{Stopping, Validation};
 use actionmap_trainer::CurvePoint;
 use rmpv::Value;
 use safetensors::tensor::{Dtype, TensorView};
@@ -290,6 +291,7 @@ fn checkpoint_seeds() -> Result<Vec<Vec<u8>>> {
     let mut seeds = Vec::new();
     for (spec, step) in [(heatmap, 3), (l1, 0)] {
         let model = Model::init(spec, 1)?;
+        let model_params = model.params.clone();
         let mut opt = AdamW::new(model.params.len(), 0.01);
         opt.t = step;
         let curve = (1..=step as usize)
@@ -307,6 +309,21 @@ fn checkpoint_seeds() -> Result<Vec<Vec<u8>>> {
             order: vec![2, 0, 1, 3],
             cursor: 1,
             curve,
+            // The budget rule's state: one validation, the best, with its weights.
+            stop: if step > 0 {
+                Stopping {
+                    history: vec![Validation {
+                        step: 3,
+                        loss: 0.5,
+                        mae: 0.25,
+                    }],
+                    best: Some(0),
+                    best_params: model_params.clone(),
+                    stopped: false,
+                }
+            } else {
+                Stopping::default()
+            },
         };
         seeds.push(checkpoint::encode(&state)?);
     }
