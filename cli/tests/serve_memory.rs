@@ -1,6 +1,11 @@
 //! `trainer serve` as a child process: the peak memory (VmHWM) a 15 MB pathological observation
 //! costs the server, which must stay a small multiple of the message, not of its value count.
-#![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing, clippy::panic)]
+#![allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::indexing_slicing,
+    clippy::panic
+)]
 
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
