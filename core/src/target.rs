@@ -42,10 +42,18 @@ fn blob_1d(axis: &Axis, center: f32, sigma: f32, out: &mut [f32; MAX_AXIS_BINS])
         (inside, libm::fabsf(center - inside))
     };
     let mut dmin = f32::INFINITY;
+    let mut overflow = false;
     for (i, w) in out.iter_mut().take(n).enumerate() {
         let e = axis.distance(axis.center(i), point);
         *w = if e > 0.0 { e * (e + 2.0 * excess) } else { 0.0 };
+        overflow |= w.is_infinite();
         dmin = dmin.min(*w);
+    }
+    if overflow {
+        // Distances past ~1.8e19 (axes near +-1e38) square beyond f32, and inf - inf would give
+        // every bin the same weight, a uniform target: in f64 they stay finite.
+        blob_1d_wide(axis, point, excess, sigma, out);
+        return flush_and_normalize(out, n);
     }
     // Subtracting the smallest squared distance keeps the largest weight at exp(0) = 1. The bins
     // at that distance get exactly 1, so a sigma whose square underflows (inv = -inf) or
@@ -58,6 +66,37 @@ fn blob_1d(axis: &Axis, center: f32, sigma: f32, out: &mut [f32; MAX_AXIS_BINS])
             1.0
         };
     }
+    flush_and_normalize(out, n);
+}
+
+/// [`blob_1d`]'s unnormalized weights with the squared distances in f64, for distances whose
+/// squares overflow f32.
+fn blob_1d_wide(axis: &Axis, point: f32, excess: f32, sigma: f32, out: &mut [f32; MAX_AXIS_BINS]) {
+    let n = axis.len();
+    let inv = -0.5 / (f64::from(sigma) * f64::from(sigma));
+    let mut squares = [0.0f64; MAX_AXIS_BINS];
+    let mut dmin = f64::INFINITY;
+    for (i, sq) in squares.iter_mut().take(n).enumerate() {
+        let e = f64::from(axis.distance(axis.center(i), point));
+        *sq = if e > 0.0 {
+            e * (e + 2.0 * f64::from(excess))
+        } else {
+            0.0
+        };
+        dmin = dmin.min(*sq);
+    }
+    for (w, sq) in out.iter_mut().zip(&squares).take(n) {
+        let x = sq - dmin;
+        *w = if x > 0.0 {
+            libm::exp(inv * x) as f32
+        } else {
+            1.0
+        };
+    }
+}
+
+/// Flushes weights below [`FLUSH`] of the peak (which is 1) to 0 and normalizes the first `n`.
+fn flush_and_normalize(out: &mut [f32; MAX_AXIS_BINS], n: usize) {
     // Weights below 1e-10 of the peak are flushed to 0 (then renormalized): a product of three
     // normalized factors (each >= 1e-10 / 256) then stays a normal float or is exactly 0.
     // Subnormal products cost ~100x per operation on x86 in the loss passes; the change of any

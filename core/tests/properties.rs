@@ -1339,7 +1339,13 @@ proptest! {
                     }
                     prop_assert_eq!(a.gripper.is_some(), g.is_some());
                 }
-                (None, Err(e)) => prop_assert!(false, "finite output gave {e}"),
+                (None, Err(e)) => {
+                    // Only an output so large that its robot-unit value overflows is refused.
+                    let g = s.layout.grip();
+                    let overflow = (0..dim)
+                        .find(|&d| Some(d) != g && !s.norm[d].denormalize(row[d]).is_finite());
+                    prop_assert_eq!(overflow.map(|index| Error::NonFinite { what: What::Action, index }), Some(e));
+                }
             }
         }
     }

@@ -431,6 +431,21 @@ fn regression_and_heatmap_forwards_refuse_the_other_kind() {
 }
 
 #[test]
+fn a_huge_finite_regression_output_is_refused_not_returned_as_infinity() {
+    let s = tiny_reg_spec(InputMode::PerSlot);
+    // z: 0.5 (3.4e38 + 1) * 2.2 overflows f32 in robot units.
+    assert_eq!(
+        s.decode_regression(&[0.0, 0.0, 3.4e38, 0.3]),
+        Err(Error::NonFinite {
+            what: What::Action,
+            index: 2
+        })
+    );
+    // A huge gripper output is thresholded, not denormalized: still an action.
+    assert!(s.decode_regression(&[0.0, 0.0, 0.0, 3e38]).is_ok());
+}
+
+#[test]
 fn decode_regression_values_and_errors() {
     let s = tiny_reg_spec(InputMode::PerSlot);
     // a = 0.5 (u + 1)(q99 - q01) + q01: x 0.5 * 1.6 * 2 - 0.5 = 1.1, y -1, z 0.5 * 2.2 * 2 = 2.2

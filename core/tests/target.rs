@@ -195,3 +195,19 @@ fn blob_dot_shifted_values() {
         })
     );
 }
+
+#[test]
+fn a_blob_on_axes_near_1e38_peaks_at_the_nearest_bin_not_uniformly() {
+    // Bins at -1e38, 0, 1e38: squared distances overflow f32, which once made every weight
+    // equal. The point 0.4e38 is nearest the middle bin, by 0.4e38 against 0.6e38.
+    let wide = ax(-1e38, 1e38, 3);
+    let g = Grid3::new([wide, wide, ax(-1.0, 1.0, 2)]);
+    let q = Blob::new(&g, [0.4e38, -1e38, 0.9], 0.1).unwrap();
+    assert_eq!(q.factor(0), &[0.0, 1.0, 0.0]);
+    assert_eq!(q.factor(1), &[1.0, 0.0, 0.0]);
+    let sum: f32 = q.factor(2).iter().sum();
+    assert!((sum - 1.0).abs() < 1e-6 && q.factor(2)[1] > q.factor(2)[0]);
+    // Outside the axis, measured from its end: the end bin.
+    let q = Blob::new(&g, [3e38, 0.0, 0.0], 0.1).unwrap();
+    assert_eq!(q.factor(0), &[0.0, 0.0, 1.0]);
+}

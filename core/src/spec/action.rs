@@ -179,6 +179,17 @@ impl HeadSpec {
         for ((v, &u), n) in values.iter_mut().zip(out).zip(&self.norm) {
             *v = n.denormalize(u);
         }
+        // A huge but finite output overflows in robot units: refused, never returned as inf.
+        let grip = self.layout.grip();
+        if let Some(index) = (0..dim)
+            .filter(|&i| Some(i) != grip)
+            .find(|&i| values.get(i).is_some_and(|v| !v.is_finite()))
+        {
+            return Err(Error::NonFinite {
+                what: What::Action,
+                index,
+            });
+        }
         let gripper = self.layout.grip().and_then(|g| out.get(g)).map(|&raw| {
             let closed = self.gripper.label(raw);
             let p_close = ((raw - self.gripper.open) / (self.gripper.close - self.gripper.open))
