@@ -432,8 +432,9 @@ fn regression_and_heatmap_forwards_refuse_the_other_kind() {
 
 #[test]
 fn a_huge_finite_regression_output_is_refused_not_returned_as_infinity() {
-    let s = tiny_reg_spec(InputMode::PerSlot);
-    // z: 0.5 (3.4e38 + 1) * 2.2 overflows f32 in robot units.
+    let mut s = tiny_reg_spec(InputMode::PerSlot);
+    s.norm[2] = actionmap_core::AxisNorm::new(-100.0, 100.0).unwrap();
+    // z: 0.5 (3.4e38 + 1) * 200 overflows f32 in robot units.
     assert_eq!(
         s.decode_regression(&[0.0, 0.0, 3.4e38, 0.3]),
         Err(Error::NonFinite {
