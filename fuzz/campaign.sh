@@ -34,7 +34,7 @@ fi
 SANITIZER=${FUZZ_SANITIZER:-none}
 "${FUZZ_CARGO[@]}" fuzz build --sanitizer "$SANITIZER" --target-dir "$TD/campaign-build"
 rm -rf "$WORK/seeds"
-"${FUZZ_CARGO[@]}" run --quiet --release --manifest-path fuzz/Cargo.toml \
+"${FUZZ_CARGO[@]}" run --quiet --manifest-path fuzz/Cargo.toml \
     -p actionmap-fuzz-harness --bin write_seeds --target-dir "$TD" -- "$WORK/seeds"
 host=$(rustc -vV | sed -n 's/^host: //p')
 

@@ -2,7 +2,8 @@
 //!
 //! [`actionmap_server::message::features`] must never panic, and must agree with a full msgpack
 //! decode (rmpv, the reference): a message rmpv cannot read is refused as malformed, and a
-//! message it reads is refused as malformed only for nesting past the server's bound. Features
+//! message it reads is refused as malformed only for nesting past the server's bound or for
+//! the reserved byte 0xc1 (which rmpv reads as nil). Features
 //! it accepts have the head's length, are finite and equal the reference's floats, and run
 //! through the policy to finite actions.
 
@@ -113,8 +114,9 @@ pub fn observation(data: &[u8]) {
         .ok()
         .filter(|_| rest.is_empty());
     match (&ours, &reference) {
+        // rmpv reads the reserved byte 0xc1 as nil; the msgpack spec says it never occurs.
         (Err(RequestError::Malformed { problem, .. }), Some(_)) => assert!(
-            problem.contains("nested"),
+            problem.contains("nested") || problem.contains("reserved"),
             "the server refused a message rmpv reads: {problem}"
         ),
         (Err(RequestError::Malformed { .. } | RequestError::TrailingBytes(_)), None) => {}
