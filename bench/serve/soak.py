@@ -109,11 +109,19 @@ class Stats:
         self.valid = []  # (t, latency s)
         self.failures = []  # valid requests that failed
 
+    # What an error text says, by a phrase of it (the first that matches).
+    PROBES = [
+        ("not msgpack", "not msgpack"),
+        ("after its msgpack value", "trailing bytes"),
+        ("exceeds the limit", "oversized"),
+        ("not a finite", "non-finite value"),
+        ("must be a msgpack map", "not a map"),
+        ("no key", "missing key"),
+        ("must be a numpy array", "not an ndarray"),
+    ]
+
     def error(self, text):
-        kind = text.split(":")[0][:60]
-        for probe in ("not msgpack", "exceeds the limit", "is not a finite", "no key", "must be"):
-            if probe in text:
-                kind = probe
+        kind = next((k for probe, k in self.PROBES if probe in text), text[:40])
         with self.lock:
             self.errors[kind] = self.errors.get(kind, 0) + 1
 

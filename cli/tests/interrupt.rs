@@ -71,6 +71,16 @@ fn fit(data: &Path, out: &Path, steps: usize, extra: &[&str]) -> Command {
     c
 }
 
+/// Runs `c` to a successful end.
+fn succeeds(mut c: Command) {
+    let out = c.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 /// The checkpoint's step, if one is there (it is written atomically, so it always loads).
 fn checkpoint_step(ckpt: &Path) -> Option<usize> {
     if !ckpt.exists() {

@@ -206,10 +206,13 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
             train: loss.total(),
             val,
         });
+        // A signal during the last step lets the fit finish: there is nothing left to resume.
+        let interrupted = crate::interrupt::pending().filter(|_| !last);
+        let periodic = cfg.checkpoint_every > 0 && (step + 1) % cfg.checkpoint_every == 0;
         if let Some(p) = cfg
             .checkpoint
             .as_ref()
-            .filter(|_| cfg.checkpoint_every > 0 && (step + 1) % cfg.checkpoint_every == 0)
+            .filter(|_| periodic || interrupted.is_some())
         {
             let state = checkpoint::State {
                 model,
@@ -232,22 +235,8 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
                 ..
             } = state;
         }
-        // A signal during the last step lets the fit finish: there is nothing left to resume.
-        if let Some(signal) = crate::interrupt::pending().filter(|_| !last) {
+        if let Some(signal) = interrupted {
             bar.abandon();
-            let state = checkpoint::State {
-                model,
-                opt,
-                step: step + 1,
-                rng: rng.state(),
-                order,
-                cursor,
-                curve,
-                stop,
-            };
-            if let Some(p) = &cfg.checkpoint {
-                checkpoint::save(&state, p)?;
-            }
             return Err(TrainError::Interrupted {
                 signal,
                 step: step + 1,
