@@ -98,7 +98,7 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
     let resumed = match &cfg.checkpoint {
         Some(p) if cfg.resume && p.exists() => {
             let st = checkpoint::load(p)?;
-            if st.model.spec != spec || st.order.len() != sp.train.len() {
+            if st.model.spec != spec || !checkpoint::samples_match(&st, &sp.train) {
                 return Err(TrainError::Config(format!(
                     "{}: checkpoint was written for another head or data set; remove it or drop --resume",
                     p.display()
@@ -206,10 +206,13 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
             train: loss.total(),
             val,
         });
+        // A signal during the last step lets the fit finish: there is nothing left to resume.
+        let interrupted = crate::interrupt::pending().filter(|_| !last);
+        let periodic = cfg.checkpoint_every > 0 && (step + 1) % cfg.checkpoint_every == 0;
         if let Some(p) = cfg
             .checkpoint
             .as_ref()
-            .filter(|_| cfg.checkpoint_every > 0 && (step + 1) % cfg.checkpoint_every == 0)
+            .filter(|_| periodic || interrupted.is_some())
         {
             let state = checkpoint::State {
                 model,
@@ -231,6 +234,15 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
                 stop,
                 ..
             } = state;
+        }
+        if let Some(signal) = interrupted {
+            bar.abandon();
+            return Err(TrainError::Interrupted {
+                signal,
+                step: step + 1,
+                steps: cfg.steps,
+                checkpoint: cfg.checkpoint.clone(),
+            });
         }
         let rate = (step + 1 - first) as f64 / start.elapsed().as_secs_f64().max(1e-9);
         bar.set_message(format!(
