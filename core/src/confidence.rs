@@ -19,6 +19,7 @@
 //! # Ok::<(), actionmap_core::Error>(())
 //! ```
 
+use crate::coherence::ChainParams;
 use crate::decode::{check_len, Decoder};
 use crate::error::{Error, Result, What};
 use crate::grid::Grid3;
@@ -28,8 +29,9 @@ use crate::topk::{argmax, TopK};
 /// How sure a branch is of its decoded point, for a controller's safety monitor.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Confidence {
-    /// Softmax (T = 1) mass of the bins the decoder used: the top-k set, the argmax bin, or for
-    /// full-grid soft-argmax the 3x3x3 neighbourhood of the argmax.
+    /// Softmax (T = 1) mass of the bins the decoder used: the top-k set, the argmax bin, for
+    /// full-grid soft-argmax the 3x3x3 neighbourhood of the argmax, for the mode-seeking and
+    /// chain decoders the strongest mode's bins (a chain may choose another mode).
     pub peak_mass: f32,
     /// Entropy of the softmax over the whole grid divided by `ln(bins)`: 0 is one-hot, 1 uniform.
     pub entropy: f32,
@@ -71,13 +73,9 @@ impl Decoder {
     pub fn confidence_pass(&self, grid: &Grid3, z: &[f32]) -> Result<ConfidencePass> {
         self.validate()?;
         check_len(grid, z)?;
-        let exp = match *self {
-            Decoder::TopK { exp, .. } | Decoder::SoftArgmax { exp, .. } => exp,
-            _ => Exp::Exact,
-        };
         Ok(ConfidencePass {
             decoder: *self,
-            exp,
+            exp: self.exp(),
             max: math::max_finite(z, What::Logits)?,
             acc: Lanes::default(),
             acc_z: Lanes::default(),
@@ -162,6 +160,11 @@ impl ConfidencePass {
                 .sum(),
             Decoder::Argmax => p(m),
             Decoder::SoftArgmax { .. } => neighbourhood_mass(grid, z, argmax(z)?, p),
+            // The strongest mode's bins: `mass` sums e^(z - max) over them.
+            Decoder::Mode(params) | Decoder::Chain(ChainParams { modes: params, .. }) => params
+                .modes(grid, z, scratch)?
+                .strongest()
+                .map_or(0.0, |mode| mode.mass / acc),
         };
         Ok(Confidence {
             peak_mass: peak_mass.min(1.0),

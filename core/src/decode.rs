@@ -2,11 +2,14 @@
 //!
 //! Every decoder of the paper's ablation: top-k soft-argmax (eq. 3; default k = 10, T = 1),
 //! full-grid soft-argmax at a temperature, the unweighted mean of the top-k centers, and hard
-//! argmax. On a periodic axis every weighted mean is a circular mean (`atan2` of the weighted
-//! sines and cosines). Decoders have a compact text form that parses and prints:
-//! `topk:10:1.0`, `softargmax:0.3`, `mean:100`, `argmax`; `:fast` after a soft decoder selects
-//! [`math::exp_fast`], within an ulp of the exact `exp` and about 3x faster in the full-grid
-//! soft-argmax.
+//! argmax; and two that keep a multimodal heatmap's modes apart: the mode-seeking decoder
+//! ([`crate::mode`]) and the chain over a chunk ([`crate::coherence`]). On a periodic axis every
+//! weighted mean is a circular mean (`atan2` of the weighted sines and cosines). Decoders have a
+//! compact text form that parses and prints: `topk:10:1.0`, `softargmax:0.3`, `mean:100`,
+//! `argmax`, `mode:64:0.3:1.0` (k, radius, temperature), `chain:64:0.3:0.2:1.0` (k, radius,
+//! smooth, temperature; `:carry` or `:ensemble` for coherence across chunks); `:fast` after a
+//! soft decoder selects [`math::exp_fast`], within an ulp of the exact `exp` and about 3x faster
+//! in the full-grid soft-argmax.
 //!
 //! ```
 //! use actionmap_core::{Axis, Decoder, Grid3, TopK};
@@ -25,9 +28,12 @@ use core::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
+use crate::coherence::{Carry, ChainParams};
 use crate::error::{Error, Result, What};
 use crate::grid::{Grid3, MAX_AXIS_BINS};
 use crate::math::{self, Exp};
+use crate::mean::WeightedMean;
+use crate::mode::ModeParams;
 use crate::topk::{argmax, TopK};
 
 /// How a heatmap is turned into one point.
@@ -58,6 +64,11 @@ pub enum Decoder {
     },
     /// Center of the largest logit.
     Argmax,
+    /// Soft-argmax over the strongest mode of the top-k bins only (see [`crate::mode`]).
+    Mode(ModeParams),
+    /// Modes chosen jointly over a chunk, optionally carried across chunks (see
+    /// [`crate::coherence`]); one heatmap on its own decodes as [`Decoder::Mode`].
+    Chain(ChainParams),
 }
 
 impl Default for Decoder {
@@ -109,74 +120,6 @@ pub const ABLATION: [Decoder; 11] = [
     Decoder::Argmax,
 ];
 
-/// Weighted sums per axis: plain for linear axes, sine/cosine for periodic ones.
-struct Mean3<'g> {
-    grid: &'g Grid3,
-    lin: [f32; 3],
-    sin: [f32; 3],
-    cos: [f32; 3],
-    total: f32,
-}
-
-impl<'g> Mean3<'g> {
-    fn new(grid: &'g Grid3) -> Self {
-        Mean3 {
-            grid,
-            lin: [0.0; 3],
-            sin: [0.0; 3],
-            cos: [0.0; 3],
-            total: 0.0,
-        }
-    }
-
-    /// Adds weight `w` at the center of bin `i` of axis `a`.
-    fn add_axis(&mut self, a: usize, i: usize, w: f32) {
-        if let (Some(axis), Some(lin), Some(s), Some(c)) = (
-            self.grid.axes().get(a),
-            self.lin.get_mut(a),
-            self.sin.get_mut(a),
-            self.cos.get_mut(a),
-        ) {
-            if axis.is_periodic() {
-                let theta = axis.angle(axis.center(i));
-                *s += w * libm::sinf(theta);
-                *c += w * libm::cosf(theta);
-            } else {
-                // The mean bin index, not the mean center: `w * center` overflows to +-inf (and
-                // their sum to NaN) on axes with bounds near f32::MAX; indices are below 256.
-                *lin += w * i as f32;
-            }
-        }
-    }
-
-    /// Adds weight `w` at the center of flat voxel `flat`.
-    fn add_voxel(&mut self, flat: usize, w: f32) {
-        if let Some(i) = self.grid.unravel(flat) {
-            for (a, &ia) in i.iter().enumerate() {
-                self.add_axis(a, ia, w);
-            }
-            self.total += w;
-        }
-    }
-
-    fn finish(&self) -> [f32; 3] {
-        let mut out = [0.0; 3];
-        for (a, (o, axis)) in out.iter_mut().zip(self.grid.axes()).enumerate() {
-            let (lin, s, c) = (self.lin.get(a), self.sin.get(a), self.cos.get(a));
-            *o = match (lin, s, c) {
-                (_, Some(&s), Some(&c)) if axis.is_periodic() => {
-                    axis.from_angle(libm::atan2f(s, c))
-                }
-                (Some(&l), _, _) if self.total > 0.0 => {
-                    axis.clamp(axis.lo() + axis.step() * (l / self.total))
-                }
-                _ => axis.center(0),
-            };
-        }
-        out
-    }
-}
-
 fn check_temperature(t: f32) -> Result<()> {
     if t.is_finite() && t > 0.0 {
         Ok(())
@@ -198,7 +141,42 @@ impl Decoder {
                 exp,
             },
             Decoder::SoftArgmax { temperature, .. } => Decoder::SoftArgmax { temperature, exp },
+            Decoder::Mode(m) => Decoder::Mode(ModeParams { exp, ..m }),
+            Decoder::Chain(c) => Decoder::Chain(ChainParams {
+                modes: ModeParams { exp, ..c.modes },
+                ..c
+            }),
             other => other,
+        }
+    }
+
+    /// The exponential of a soft decoder's weights (exact for the others).
+    pub fn exp(&self) -> Exp {
+        match *self {
+            Decoder::TopK { exp, .. } | Decoder::SoftArgmax { exp, .. } => exp,
+            Decoder::Mode(m) => m.exp,
+            Decoder::Chain(c) => c.modes.exp,
+            Decoder::Mean { .. } | Decoder::Argmax => Exp::Exact,
+        }
+    }
+
+    /// How many bins the decoder selects from a heatmap (1 for argmax and soft-argmax, whose
+    /// confidence selects the argmax): the capacity its [`TopK`] scratch needs.
+    pub fn top_k(&self) -> usize {
+        match *self {
+            Decoder::TopK { k, .. } | Decoder::Mean { k } => usize::from(k),
+            Decoder::Mode(m) => usize::from(m.k),
+            Decoder::Chain(c) => usize::from(c.modes.k),
+            Decoder::SoftArgmax { .. } | Decoder::Argmax => 1,
+        }
+    }
+
+    /// The mode search of a mode-seeking or chain decoder.
+    pub fn mode_params(&self) -> Option<ModeParams> {
+        match *self {
+            Decoder::Mode(m) => Some(m),
+            Decoder::Chain(c) => Some(c.modes),
+            _ => None,
         }
     }
 
@@ -221,6 +199,8 @@ impl Decoder {
                 value: 0.0,
             }),
             Decoder::Mean { .. } | Decoder::Argmax => Ok(()),
+            Decoder::Mode(m) => m.validate(),
+            Decoder::Chain(c) => c.validate(),
         }
     }
 
@@ -242,14 +222,14 @@ impl Decoder {
             } => {
                 let sel = scratch.select(z, usize::from(k).min(z.len()))?;
                 let top = sel.iter().fold(f32::NEG_INFINITY, |m, c| m.max(c.value));
-                let mut mean = Mean3::new(grid);
+                let mut mean = WeightedMean::new(grid);
                 for c in sel {
                     mean.add_voxel(c.index as usize, exp.exp((c.value - top) / temperature));
                 }
                 Ok(mean.finish())
             }
             Decoder::Mean { k } => {
-                let mut mean = Mean3::new(grid);
+                let mut mean = WeightedMean::new(grid);
                 for c in scratch.select(z, usize::from(k).min(z.len()))? {
                     mean.add_voxel(c.index as usize, 1.0);
                 }
@@ -264,6 +244,15 @@ impl Decoder {
                 })
             }
             Decoder::SoftArgmax { temperature, exp } => Ok(soft_argmax(grid, z, temperature, exp)?),
+            Decoder::Mode(m) | Decoder::Chain(ChainParams { modes: m, .. }) => {
+                let modes = m.modes(grid, z, scratch)?;
+                let strongest = modes.strongest().ok_or(Error::Length {
+                    what: What::Logits,
+                    expected: 1,
+                    actual: 0,
+                })?;
+                Ok(strongest.point)
+            }
         }
     }
 }
@@ -290,14 +279,14 @@ fn soft_argmax(grid: &Grid3, z: &[f32], temperature: f32, exp: Exp) -> Result<[f
         Exp::Exact => marginals(grid, z, |x| libm::expf((x - m) * inv_t)),
         Exp::Fast => marginals(grid, z, |x| math::exp_fast((x - m) * inv_t)),
     };
-    let mut mean = Mean3::new(grid);
+    let mut mean = WeightedMean::new(grid);
     for (a, marg) in [mx, my, mz].iter().enumerate() {
         let n = grid.shape().get(a).copied().unwrap_or(0);
         for (i, &w) in marg.iter().take(n).enumerate() {
             mean.add_axis(a, i, w);
         }
     }
-    mean.total = mx.iter().sum();
+    mean.set_total(mx.iter().sum());
     Ok(mean.finish())
 }
 
@@ -343,6 +332,31 @@ impl fmt::Display for Decoder {
             }
             Decoder::Mean { k } => write!(f, "mean:{k}"),
             Decoder::Argmax => f.write_str("argmax"),
+            Decoder::Mode(m) => write!(
+                f,
+                "mode:{}:{:?}:{:?}{}",
+                m.k,
+                m.radius,
+                m.temperature,
+                fast(&m.exp)
+            ),
+            Decoder::Chain(c) => {
+                let carry = match c.carry {
+                    Carry::Off => "",
+                    Carry::Mode => ":carry",
+                    Carry::Ensemble => ":ensemble",
+                };
+                let m = &c.modes;
+                write!(
+                    f,
+                    "chain:{}:{:?}:{:?}:{:?}{carry}{}",
+                    m.k,
+                    m.radius,
+                    c.smooth,
+                    m.temperature,
+                    fast(&m.exp)
+                )
+            }
         }
     }
 }
@@ -350,17 +364,23 @@ impl fmt::Display for Decoder {
 impl FromStr for Decoder {
     type Err = Error;
 
-    /// Parses `topk:K[:T][:fast]`, `softargmax[:T][:fast]`, `mean:K` or `argmax`.
+    /// Parses `topk:K[:T][:fast]`, `softargmax[:T][:fast]`, `mean:K`, `argmax`,
+    /// `mode:K:R[:T][:fast]` or `chain:K:R:S[:T][:carry|:ensemble][:fast]`.
     fn from_str(s: &str) -> Result<Self> {
         let mut parts = s.trim().split(':');
         let name = parts.next().unwrap_or("");
-        let mut rest: heapless::Vec<&str, 3> = heapless::Vec::new();
+        let mut rest: heapless::Vec<&str, 6> = heapless::Vec::new();
         for p in parts {
             rest.push(p).map_err(|_| Error::DecoderText)?;
         }
         let (exp, args) = match rest.split_last() {
             Some((&"fast", args)) => (Exp::Fast, args),
             _ => (Exp::Exact, rest.as_slice()),
+        };
+        let (carry, args) = match args.split_last() {
+            Some((&"carry", a)) if name == "chain" => (Carry::Mode, a),
+            Some((&"ensemble", a)) if name == "chain" => (Carry::Ensemble, a),
+            _ => (Carry::Off, args),
         };
         let k = |s: &str| s.parse::<u16>().map_err(|_| Error::DecoderText);
         let t = |s: &str| s.parse::<f32>().map_err(|_| Error::DecoderText);
@@ -385,6 +405,22 @@ impl FromStr for Decoder {
             },
             ("mean", [kk]) if exp == Exp::Exact => Decoder::Mean { k: k(kk)? },
             ("argmax", []) if exp == Exp::Exact => Decoder::Argmax,
+            ("mode", [kk, rr, rest @ ..]) if rest.len() <= 1 => Decoder::Mode(ModeParams {
+                k: k(kk)?,
+                radius: t(rr)?,
+                temperature: rest.first().map_or(Ok(1.0), |tt| t(tt))?,
+                exp,
+            }),
+            ("chain", [kk, rr, ss, rest @ ..]) if rest.len() <= 1 => Decoder::Chain(ChainParams {
+                modes: ModeParams {
+                    k: k(kk)?,
+                    radius: t(rr)?,
+                    temperature: rest.first().map_or(Ok(1.0), |tt| t(tt))?,
+                    exp,
+                },
+                smooth: t(ss)?,
+                carry,
+            }),
             _ => return Err(Error::DecoderText),
         };
         d.validate()?;

@@ -167,7 +167,8 @@ impl fmt::Display for Error {
             }
             Error::TopKTooLarge { k, max } => write!(f, "top-k: k = {k} exceeds the maximum {max}"),
             Error::DecoderText => f.write_str(
-                "decoder spec must be topk:K[:T], softargmax[:T], mean:K or argmax (optionally :fast)",
+                "decoder spec must be topk:K[:T], softargmax[:T], mean:K, argmax, mode:K:R[:T] or \
+                 chain:K:R:S[:T][:carry|:ensemble] (soft ones optionally :fast)",
             ),
             Error::LayoutText => f.write_str(
                 "action layout must list xyz once, optionally rpy and g, e.g. \"xyz rpy g\"",

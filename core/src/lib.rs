@@ -4,6 +4,7 @@
 #![deny(missing_docs)]
 
 pub mod aligned;
+pub mod coherence;
 pub mod confidence;
 pub mod decode;
 pub mod error;
@@ -15,6 +16,8 @@ pub mod layout;
 pub mod logits;
 pub mod loss;
 pub mod math;
+pub mod mean;
+pub mod mode;
 pub mod nn;
 pub mod norm;
 pub mod spec;
@@ -23,6 +26,7 @@ pub mod target;
 pub mod topk;
 
 pub use aligned::Aligned;
+pub use coherence::{Anchor, Carry, ChainParams, ChunkModes, SlotModes};
 pub use confidence::{Confidence, ConfidencePass};
 pub use decode::{Decoder, ABLATION};
 pub use error::{Error, Result};
@@ -31,6 +35,7 @@ pub use gripper::{Gripper, GripperMap};
 pub use head::Head;
 pub use layout::ActionLayout;
 pub use logits::{ChunkLogits, LogitsMut, SlotLogits};
+pub use mode::{Mode, ModeParams, Modes};
 pub use norm::AxisNorm;
 pub use spec::{
     Action, HeadKind, HeadSpec, HeadSpecBuilder, InputMode, SlotConfidence, SlotTarget,

@@ -144,4 +144,19 @@ impl<'a> ChunkLogits<'a> {
     pub fn iter(&self) -> impl Iterator<Item = SlotLogits<'a>> + '_ {
         (0..self.slots).filter_map(|t| self.slot(t))
     }
+
+    /// Slots `start .. start + n` as a chunk of their own (`None` past the end), e.g. one
+    /// sample's chunk out of a batch's rows.
+    pub fn window(&self, start: usize, n: usize) -> Option<ChunkLogits<'a>> {
+        let end = start.checked_add(n).filter(|&e| e <= self.slots)?;
+        let [nt, nr, ng] = self.bins;
+        let rows = |v: &'a [f32], b: usize| v.get(start * b..end * b);
+        Some(ChunkLogits {
+            trans: rows(self.trans, nt)?,
+            rot: rows(self.rot, nr)?,
+            grip: rows(self.grip, ng)?,
+            bins: self.bins,
+            slots: n,
+        })
+    }
 }

@@ -55,7 +55,8 @@ fn better(a: Cand, b: Cand) -> bool {
     a.value > b.value || (a.value == b.value && a.index < b.index)
 }
 
-fn rank(a: Cand, b: Cand) -> Ordering {
+/// The selection order: `a` before `b` when larger, or equal at a lower index.
+pub fn rank(a: Cand, b: Cand) -> Ordering {
     if better(a, b) {
         Ordering::Less
     } else if better(b, a) {
@@ -175,6 +176,12 @@ impl<const K: usize, const M: usize> TopK<K, M> {
     /// The entries of the last selection.
     pub fn selected(&self) -> &[Cand] {
         self.heap.get(..self.len).unwrap_or(&[])
+    }
+
+    /// The entries of the last selection, to reorder in place (the next selection overwrites
+    /// them).
+    pub fn selected_mut(&mut self) -> &mut [Cand] {
+        self.heap.get_mut(..self.len).unwrap_or(&mut [])
     }
 
     fn worst(&self) -> Cand {

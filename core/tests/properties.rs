@@ -13,8 +13,8 @@ use actionmap_core::math::Exp;
 use actionmap_core::spec::HeadKind;
 use actionmap_core::topk::{argmax, TopK};
 use actionmap_core::{
-    format, loss, ActionLayout, Axis, AxisNorm, Blob, Decoder, Error, Grid3, GripperMap, Head,
-    HeadSpec, InputMode, LogitsMut, SlotLogits, ABLATION,
+    format, loss, ActionLayout, Axis, AxisNorm, Blob, Carry, ChainParams, Decoder, Error, Grid3,
+    GripperMap, Head, HeadSpec, InputMode, LogitsMut, ModeParams, SlotLogits, ABLATION,
 };
 use proptest::prelude::*;
 use proptest::sample::Index;
@@ -73,6 +73,35 @@ fn decoder() -> impl Strategy<Value = Decoder> {
         (1u16..300).prop_map(|k| Decoder::Mean { k }),
         Just(Decoder::Argmax),
         prop::sample::select(ABLATION.to_vec()),
+        (1u16..300, 0.05f32..3.0, 0.01f32..10.0, exp()).prop_map(
+            |(k, radius, temperature, exp)| {
+                Decoder::Mode(ModeParams {
+                    k,
+                    radius,
+                    temperature,
+                    exp,
+                })
+            }
+        ),
+        (
+            1u16..300,
+            0.05f32..3.0,
+            0.01f32..2.0,
+            exp(),
+            prop::sample::select(vec![Carry::Off, Carry::Mode, Carry::Ensemble,])
+        )
+            .prop_map(|(k, radius, smooth, exp, carry)| {
+                Decoder::Chain(ChainParams {
+                    modes: ModeParams {
+                        k,
+                        radius,
+                        temperature: 1.0,
+                        exp,
+                    },
+                    smooth,
+                    carry,
+                })
+            }),
     ]
 }
 
@@ -1063,6 +1092,12 @@ proptest! {
         for d in [
             Decoder::TopK { k: 7, temperature: t, exp: Exp::Fast },
             Decoder::SoftArgmax { temperature: t, exp: Exp::Exact },
+            Decoder::Mode(ModeParams { k: 3, radius: t, temperature: t, exp: Exp::Fast }),
+            Decoder::Chain(ChainParams {
+                modes: ModeParams { k: 9, radius: t, temperature: t, exp: Exp::Exact },
+                smooth: t,
+                carry: Carry::Ensemble,
+            }),
         ] {
             prop_assert_eq!(d.to_string().parse::<Decoder>().unwrap(), d);
         }

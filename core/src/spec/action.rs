@@ -21,14 +21,16 @@
 //! ```
 
 use super::HeadSpec;
+use crate::coherence::{Anchor, ChainParams, ChunkModes, SlotModes};
 use crate::confidence::Confidence;
 use crate::decode::Decoder;
 use crate::error::{Error, Result, What};
 use crate::grid::Grid3;
 use crate::gripper::Gripper;
 use crate::layout::MAX_DIM;
-use crate::logits::SlotLogits;
+use crate::logits::{ChunkLogits, SlotLogits};
 use crate::math;
+use crate::mode::ModeParams;
 use crate::target::Blob;
 use crate::topk::TopK;
 
@@ -43,8 +45,8 @@ pub struct SlotTarget {
     pub grip: Option<bool>,
 }
 
-/// A decoded action in robot units.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// A decoded action in robot units (the default is an empty placeholder, zero values).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Action {
     values: [f32; MAX_DIM],
     dim: u8,
@@ -205,7 +207,8 @@ impl HeadSpec {
         })
     }
 
-    /// Decodes one slot's logits into an action in robot units.
+    /// Decodes one slot's logits into an action in robot units (a chain decoder, which needs
+    /// the whole chunk, decodes a slot on its own as the mode-seeking decoder does).
     pub fn decode_action<const K: usize, const M: usize>(
         &self,
         decoder: &Decoder,
@@ -213,6 +216,150 @@ impl HeadSpec {
         scratch: &mut TopK<K, M>,
     ) -> Result<Action> {
         let SlotLogits { trans, rot, grip } = slot;
+        let t = decoder
+            .decode(&self.trans_grid, trans, scratch)
+            .map_err(|e| relabel(e, What::Translation))?;
+        let r = match &self.rot_grid {
+            Some(g) if self.layout.rot().is_some() => Some(
+                decoder
+                    .decode(g, rot, scratch)
+                    .map_err(|e| relabel(e, What::Rotation))?,
+            ),
+            _ => None,
+        };
+        let gripper = self.read_gripper(grip)?;
+        Ok(self.assemble(t, r, gripper))
+    }
+
+    /// One slot's modes per branch and its gripper readout (a chain's unit of work).
+    pub fn slot_modes<const K: usize, const M: usize>(
+        &self,
+        params: &ModeParams,
+        slot: SlotLogits<'_>,
+        scratch: &mut TopK<K, M>,
+    ) -> Result<SlotModes> {
+        let trans = params
+            .modes(&self.trans_grid, slot.trans, scratch)
+            .map_err(|e| relabel(e, What::Translation))?;
+        let rot = match &self.rot_grid {
+            Some(g) if self.layout.rot().is_some() => Some(
+                params
+                    .modes(g, slot.rot, scratch)
+                    .map_err(|e| relabel(e, What::Rotation))?,
+            ),
+            _ => None,
+        };
+        let gripper = self.read_gripper(slot.grip)?;
+        Ok(SlotModes {
+            trans,
+            rot,
+            gripper,
+        })
+    }
+
+    /// The actions of a chain's choice over `modes`, one per slot, into `out`; returns how
+    /// many. `anchor` (see [`Anchor`]) counts only for a chain with a carry.
+    pub fn chain_actions<'o>(
+        &self,
+        params: &ChainParams,
+        modes: &ChunkModes,
+        anchor: Option<&Anchor>,
+        out: &'o mut [Action],
+    ) -> Result<&'o [Action]> {
+        let n = modes.slots().len();
+        if out.len() < n {
+            return Err(Error::Length {
+                what: What::Output,
+                expected: n,
+                actual: out.len(),
+            });
+        }
+        let choice = modes.choose(&self.trans_grid, self.rot_grid.as_ref(), params, anchor)?;
+        let pick = |m: &crate::mode::Modes, i: u8| {
+            m.as_slice()
+                .get(usize::from(i))
+                .or(m.strongest())
+                .map(|m| m.point)
+        };
+        for (t, (s, o)) in modes.slots().iter().zip(out.iter_mut()).enumerate() {
+            let at = |c: &[u8; crate::coherence::MAX_SLOTS]| c.get(t).copied().unwrap_or(0);
+            let trans = pick(&s.trans, at(&choice.trans)).ok_or(Error::Length {
+                what: What::Translation,
+                expected: 1,
+                actual: 0,
+            })?;
+            let rot = s.rot.as_ref().and_then(|r| pick(r, at(&choice.rot)));
+            *o = self.assemble(trans, rot, s.gripper);
+        }
+        Ok(out.get(..n).unwrap_or(&[]))
+    }
+
+    /// Decodes a whole chunk into `out` (one action per slot; returns them). A chain decoder
+    /// chooses its modes jointly over the slots, with `anchor` before slot 0 when it carries;
+    /// every other decoder decodes each slot on its own and ignores `anchor`.
+    pub fn decode_chunk<'o, const K: usize, const M: usize>(
+        &self,
+        decoder: &Decoder,
+        chunk: &ChunkLogits<'_>,
+        anchor: Option<&Anchor>,
+        scratch: &mut TopK<K, M>,
+        out: &'o mut [Action],
+    ) -> Result<&'o [Action]> {
+        let n = chunk.slots();
+        if out.len() < n {
+            return Err(Error::Length {
+                what: What::Output,
+                expected: n,
+                actual: out.len(),
+            });
+        }
+        match decoder {
+            Decoder::Chain(params) => {
+                decoder.validate()?;
+                let mut modes = ChunkModes::new();
+                for slot in chunk.iter() {
+                    modes.push(self.slot_modes(&params.modes, slot, scratch)?)?;
+                }
+                self.chain_actions(params, &modes, anchor, out)
+            }
+            _ => {
+                for (slot, o) in chunk.iter().zip(out.iter_mut()) {
+                    *o = self.decode_action(decoder, slot, scratch)?;
+                }
+                Ok(out.get(..n).unwrap_or(&[]))
+            }
+        }
+    }
+
+    /// The [`Anchor`] of an action in robot units (`layout.dim()` values): it normalized onto
+    /// the grids.
+    pub fn anchor(&self, action: &[f32]) -> Result<Anchor> {
+        let u = self.normalize(action)?;
+        let pick = |dims: [usize; 3]| dims.map(|d| u.get(d).copied().unwrap_or(0.0));
+        Ok(Anchor {
+            trans: pick(self.layout.trans()),
+            rot: self.layout.rot().map(pick),
+        })
+    }
+
+    /// The gripper readout of a slot, when the head has a gripper.
+    fn read_gripper(&self, grip: &[f32]) -> Result<Option<Gripper>> {
+        if self.layout.grip().is_none() {
+            return Ok(None);
+        }
+        if grip.len() != self.grip_bins() {
+            return Err(Error::Length {
+                what: What::Gripper,
+                expected: self.grip_bins(),
+                actual: grip.len(),
+            });
+        }
+        self.gripper.read(grip).map(Some)
+    }
+
+    /// An action in robot units from its normalized translation and rotation points and its
+    /// gripper readout.
+    fn assemble(&self, trans: [f32; 3], rot: Option<[f32; 3]>, gripper: Option<Gripper>) -> Action {
         let mut values = [0.0; MAX_DIM];
         let mut put = |dims: [usize; 3], p: [f32; 3]| {
             for (&d, v) in dims.iter().zip(p) {
@@ -221,38 +368,20 @@ impl HeadSpec {
                 }
             }
         };
-        let t = decoder
-            .decode(&self.trans_grid, trans, scratch)
-            .map_err(|e| relabel(e, What::Translation))?;
-        put(self.layout.trans(), t);
-        if let (Some(dims), Some(g)) = (self.layout.rot(), &self.rot_grid) {
-            let r = decoder
-                .decode(g, rot, scratch)
-                .map_err(|e| relabel(e, What::Rotation))?;
+        put(self.layout.trans(), trans);
+        if let (Some(dims), Some(r)) = (self.layout.rot(), rot) {
             put(dims, r);
         }
-        let gripper = match self.layout.grip() {
-            Some(g) => {
-                if grip.len() != self.grip_bins() {
-                    return Err(Error::Length {
-                        what: What::Gripper,
-                        expected: self.grip_bins(),
-                        actual: grip.len(),
-                    });
-                }
-                let r = self.gripper.read(grip)?;
-                if let Some(x) = values.get_mut(g) {
-                    *x = r.value;
-                }
-                Some(r)
+        if let (Some(g), Some(r)) = (self.layout.grip(), gripper) {
+            if let Some(x) = values.get_mut(g) {
+                *x = r.value;
             }
-            None => None,
-        };
-        Ok(Action {
+        }
+        Action {
             values,
             dim: self.layout.dim() as u8,
             gripper,
-        })
+        }
     }
 
     /// The confidence of one slot's heatmaps under `decoder` (see [`Decoder::confidence`]).
