@@ -111,6 +111,16 @@ pub enum RequestError {
         /// The value sent.
         value: f64,
     },
+    /// An episode key (`step`, `reset`; see `crate::session`) of the wrong type.
+    #[error("{key:?} must be {expected}, got {got}")]
+    Marker {
+        /// The key.
+        key: String,
+        /// What it must hold.
+        expected: &'static str,
+        /// What was found.
+        got: &'static str,
+    },
     /// The forward pass or the decoder refused the input.
     #[error("inference failed: {0}")]
     Inference(#[from] actionmap_core::Error),

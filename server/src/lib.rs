@@ -10,8 +10,9 @@
 //! `[T, H]` for a per-slot one, float32, float64 or float16.
 //!
 //! Modules: [`protocol`] (the msgpack-numpy codec), [`message`] (observation, reply, metadata),
-//! [`policy`] (head and decoder to actions, all math in `actionmap-core`), [`server`]
-//! (connections), [`error`]. The `trainer serve` command is [`serve`] behind a CLI.
+//! [`policy`] (head and decoder to actions, all math in `actionmap-core`), [`session`] (a
+//! connection's episode, for decoders that carry across chunks), [`server`] (connections),
+//! [`error`]. The `trainer serve` command is [`serve`] behind a CLI.
 //!
 //! ```
 //! use actionmap_core::HeadSpec;
@@ -34,7 +35,9 @@ pub mod message;
 pub mod policy;
 pub mod protocol;
 pub mod server;
+pub mod session;
 
 pub use error::{RequestError, ServeError};
-pub use policy::{Inference, Policy};
+pub use policy::{Carried, Inference, Policy};
 pub use server::{serve, Config, Server};
+pub use session::{Session, SessionConfig};

@@ -8,9 +8,11 @@
 use std::fmt;
 use std::path::Path;
 
+use actionmap_core::coherence::ensemble_chunk;
 use actionmap_core::spec::HeadKind;
 use actionmap_core::{
-    ChunkLogits, Confidence, Decoder, Head, HeadSpec, InputMode, LogitsMut, TopK,
+    Action, Anchor, Carry, ChunkLogits, Confidence, Decoder, Head, HeadSpec, InputMode, LogitsMut,
+    TopK,
 };
 
 use crate::error::ServeError;
@@ -43,6 +45,31 @@ pub struct Scratch {
     /// Gripper logits of a heatmap head, or the normalized output of a regression head.
     out: Vec<f32>,
     top: Box<TopK>,
+    actions: Vec<Action>,
+}
+
+/// What a chunk leaves for the next one on the same connection (see [`crate::session`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Carried {
+    /// The chunk's actions `[T, D]`, robot units.
+    actions: Vec<f32>,
+    /// Its heatmaps as decoded (after the ensemble), when the decoder ensembles.
+    logits: Option<[Vec<f32>; 3]>,
+}
+
+impl Carried {
+    /// The anchor for a chunk whose observation came `offset` executed steps into this one:
+    /// the step that covers that time (the last one when the client executed all of them).
+    fn anchor(&self, spec: &HeadSpec, offset: usize) -> Option<Anchor> {
+        let (t, dim) = (spec.chunk(), spec.layout.dim());
+        let slot = if offset < t {
+            offset
+        } else {
+            (offset == t).then(|| t - 1)?
+        };
+        let action = self.actions.get(slot * dim..(slot + 1) * dim)?;
+        spec.anchor(action).ok()
+    }
 }
 
 /// One action chunk and how sure the head is of each slot.
@@ -126,7 +153,13 @@ impl Policy {
                 }
             ],
             top: Box::new(TopK::new()),
+            actions: vec![Action::default(); t],
         }
+    }
+
+    /// Whether the decoder uses the previous chunk of the connection.
+    pub fn carries(&self) -> bool {
+        matches!(self.decoder(), Some(Decoder::Chain(c)) if c.carry != Carry::Off)
     }
 
     /// Runs the head on one observation's features (`feature_shape()`, row-major).
@@ -135,6 +168,19 @@ impl Policy {
         features: &[f32],
         scratch: &mut Scratch,
     ) -> actionmap_core::Result<Inference> {
+        Ok(self.infer_after(features, scratch, None)?.0)
+    }
+
+    /// Like [`Policy::infer`], continuing `prev`, the connection's previous chunk of which
+    /// `offset` actions were executed: a carrying chain prefers the mode of the step that covers
+    /// the new observation's time, and `:ensemble` multiplies the heatmaps both chunks predict.
+    /// Returns what this chunk leaves for the next.
+    pub fn infer_after(
+        &self,
+        features: &[f32],
+        scratch: &mut Scratch,
+        prev: Option<(&Carried, usize)>,
+    ) -> actionmap_core::Result<(Inference, Carried)> {
         // A Head borrows the parameters, so it is rebuilt per call: a spec check and a table of
         // a few dozen tensor offsets, nothing next to the forward pass.
         let head = Head::new(self.spec.clone(), &self.params)?;
@@ -152,22 +198,41 @@ impl Policy {
             rot,
             out,
             top,
+            actions,
         } = scratch;
+        let carry = match self.decoder {
+            Decoder::Chain(c) => c.carry,
+            _ => Carry::Off,
+        };
+        let mut logits = None;
         match s.kind {
             HeadKind::Heatmap => {
-                let logits = LogitsMut {
+                let outputs = LogitsMut {
                     trans: trans.as_mut_slice(),
                     rot: rot.as_mut_slice(),
                     grip: out.as_mut_slice(),
                 };
-                head.forward(features, forward, logits)?;
-                for slot in ChunkLogits::new(s, trans, rot, out)?.iter() {
-                    let action = s.decode_action(&self.decoder, slot, top)?;
+                head.forward(features, forward, outputs)?;
+                if let (Carry::Ensemble, Some((p, offset))) = (carry, prev) {
+                    if let Some([pt, pr, pg]) = &p.logits {
+                        let bins = [s.trans_bins(), s.rot_bins(), s.grip_bins()];
+                        let new = [trans.as_mut_slice(), rot.as_mut_slice(), out.as_mut_slice()];
+                        ensemble_chunk(bins, [pt, pr, pg], new, offset, self.decoder.exp())?;
+                    }
+                }
+                let anchor = prev.and_then(|(p, offset)| p.anchor(s, offset));
+                let chunk = ChunkLogits::new(s, trans, rot, out)?;
+                let decoded =
+                    s.decode_chunk(&self.decoder, &chunk, anchor.as_ref(), top, actions)?;
+                for (slot, action) in chunk.iter().zip(decoded) {
                     inference.actions.extend_from_slice(action.as_slice());
                     let c = s.slot_confidence(&self.decoder, slot, top)?;
                     inference.translation.push(c.trans);
                     inference.rotation.extend(c.rot);
                     inference.p_close.extend(action.gripper.map(|g| g.p_close));
+                }
+                if carry == Carry::Ensemble {
+                    logits = Some([trans.clone(), rot.clone(), out.clone()]);
                 }
             }
             HeadKind::Regression => {
@@ -179,6 +244,10 @@ impl Policy {
                 }
             }
         }
-        Ok(inference)
+        let carried = Carried {
+            actions: inference.actions.clone(),
+            logits,
+        };
+        Ok((inference, carried))
     }
 }

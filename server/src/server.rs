@@ -31,6 +31,7 @@ use crate::error::{RequestError, ServeError};
 use crate::message::{self, Timing};
 use crate::policy::{Policy, Scratch};
 use crate::protocol;
+use crate::session::{self, Session, SessionConfig};
 
 /// Default `--max-message-bytes`: 16 MiB.
 pub const DEFAULT_MAX_MESSAGE_BYTES: usize = 16 << 20;
@@ -50,6 +51,8 @@ pub struct Config {
     pub obs_key: String,
     /// Largest message answered with actions; larger ones get an error.
     pub max_message_bytes: usize,
+    /// How a connection's episode is followed (decoders that carry across chunks).
+    pub session: SessionConfig,
 }
 
 impl Default for Config {
@@ -57,6 +60,7 @@ impl Default for Config {
         Config {
             obs_key: "features".to_owned(),
             max_message_bytes: DEFAULT_MAX_MESSAGE_BYTES,
+            session: SessionConfig::default(),
         }
     }
 }
@@ -84,7 +88,12 @@ impl Server {
         config: Config,
     ) -> io::Result<Server> {
         let listener = TcpListener::bind(addr).await?;
-        let metadata = Bytes::from(protocol::encode(&message::metadata(&policy, &config)));
+        let mut metadata = message::metadata(&policy, &config);
+        if let rmpv::Value::Map(entries) = &mut metadata {
+            let entry = session::metadata(&config.session, policy.decoder());
+            entries.push((rmpv::Value::from("session"), entry));
+        }
+        let metadata = Bytes::from(protocol::encode(&metadata));
         let shared = Arc::new(Shared {
             policy,
             config,
@@ -241,6 +250,7 @@ async fn session(websocket: HyperWebsocket, shared: Arc<Shared>) {
         return;
     }
     let mut scratch = shared.policy.scratch();
+    let mut episode = Session::new();
     let mut prev_total_ms = None;
     while let Some(received) = ws.next().await {
         let arrived = Instant::now();
@@ -279,14 +289,14 @@ async fn session(websocket: HyperWebsocket, shared: Arc<Shared>) {
         } else {
             let job = Arc::clone(&shared);
             let work = tokio::task::spawn_blocking(move || {
-                let reply = respond(&job, &bytes, &mut scratch, prev_total_ms);
-                (scratch, reply)
+                let reply = respond(&job, &bytes, &mut scratch, &mut episode, prev_total_ms);
+                (scratch, episode, reply)
             });
             // A panic in inference ends this session only.
-            let Ok((back, reply)) = work.await else {
+            let Ok((back, kept, reply)) = work.await else {
                 return;
             };
-            scratch = back;
+            (scratch, episode) = (back, kept);
             reply
         };
         let answered = match reply {
@@ -306,11 +316,19 @@ fn respond(
     shared: &Shared,
     bytes: &[u8],
     scratch: &mut Scratch,
+    episode: &mut Session,
     prev_total_ms: Option<f64>,
 ) -> Result<Bytes, RequestError> {
     let features = message::features(bytes, &shared.config.obs_key, &shared.policy)?;
+    let marks = if shared.policy.carries() {
+        session::marks(bytes, &shared.config.session)?
+    } else {
+        session::Marks::default()
+    };
     let start = Instant::now();
-    let inference = shared.policy.infer(&features, scratch)?;
+    let prev = episode.before(marks, &shared.config.session);
+    let (inference, carried) = shared.policy.infer_after(&features, scratch, prev)?;
+    episode.after(carried);
     let timing = Timing {
         infer_ms: millis(start.elapsed()),
         prev_total_ms,

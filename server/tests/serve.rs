@@ -294,6 +294,7 @@ async fn a_message_over_the_limit_is_refused_and_the_session_goes_on() {
     let cfg = Config {
         obs_key: "state".to_owned(),
         max_message_bytes: 1000,
+        ..Config::default()
     };
     let srv = start(policy(&s, None), cfg).await;
     let (mut ws, _) = connect(srv.addr).await;
