@@ -175,7 +175,8 @@ pub enum Cmd {
         features: PathBuf,
         #[arg(short, long)]
         output: PathBuf,
-        /// Decoder (default: the head's), e.g. topk:10:1.0, softargmax:0.3, mean:100, argmax.
+        /// Decoder (default: the head's), e.g. topk:10:1.0, softargmax:0.3, mean:100, argmax,
+        /// mode:64:0.3:1.0, chain:64:0.3:0.2:1.0.
         #[arg(long)]
         decoder: Option<Decoder>,
         #[arg(long, default_value_t = 64)]
@@ -223,6 +224,10 @@ pub enum Cmd {
         /// Chunk slot.
         #[arg(long, default_value_t = 0)]
         slot: usize,
+        /// Decoder (default: the head's); its modes are marked (with mode:64:0.3:1.0's for a
+        /// decoder that has none), the one it keeps and the ones it discards.
+        #[arg(long)]
+        decoder: Option<Decoder>,
         #[arg(short, long)]
         output: PathBuf,
     },
@@ -250,6 +255,16 @@ pub enum Cmd {
         /// Largest observation message answered, in bytes.
         #[arg(long, default_value_t = actionmap_server::server::DEFAULT_MAX_MESSAGE_BYTES)]
         max_message_bytes: usize,
+        /// Actions the client executes per query, for decoders that carry across chunks
+        /// (chain:...:carry|ensemble); else only an observation's step key tells.
+        #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+        replan: Option<u32>,
+        /// Optional observation key of the episode time step (an integer).
+        #[arg(long, default_value = "step")]
+        step_key: String,
+        /// Optional observation key that starts a new episode when true.
+        #[arg(long, default_value = "reset")]
+        reset_key: String,
     },
 }
 

@@ -285,6 +285,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
             features,
             sample,
             slot,
+            decoder,
             output,
         } => {
             let model = Model::read(&head)?;
@@ -307,23 +308,27 @@ fn run(cli: Cli) -> Result<(), CliError> {
                 .into());
             }
             let s = &model.spec;
+            let decoder = decoder.unwrap_or(s.decoder);
             let g = actionmap_trainer::batch::gather(&ds, &[sample]);
             let mut cache = actionmap_trainer::model::Cache::default();
             model.forward(&g.batch(), &mut cache);
-            let decoded = actionmap_trainer::eval::decode_rows(&model, &cache, g.rows, &s.decoder)?;
+            let decoded = actionmap_trainer::eval::decode_rows(&model, &cache, g.rows, &decoder)?;
             let dim = s.layout.dim();
             let truth = &g.actions[slot * dim..][..dim];
+            let decoded = &decoded[slot * dim..][..dim];
             let z = cache.logits(s, g.rows)?;
             let z = z.slot(slot).ok_or(TrainError::Config(format!(
                 "slot {slot} out of range (T = {})",
                 z.slots()
             )))?;
+            let marks = actionmap_trainer::plot::ModeMarks::of(s, &decoder, z, decoded)?;
             actionmap_trainer::plot::heatmaps(
                 &model,
                 z.trans,
                 z.rot,
                 truth,
-                &decoded[slot * dim..][..dim],
+                decoded,
+                Some(&marks),
                 &output,
             )?;
             eprintln!("wrote {}", output.display());
@@ -336,6 +341,9 @@ fn run(cli: Cli) -> Result<(), CliError> {
             obs_key,
             decoder,
             max_message_bytes,
+            replan,
+            step_key,
+            reset_key,
         } => {
             let policy = actionmap_server::Policy::load(&head, decoder)?;
             if decoder.is_some() && policy.decoder().is_none() {
@@ -344,9 +352,20 @@ fn run(cli: Cli) -> Result<(), CliError> {
                     head.display()
                 );
             }
+            if policy.carries() && replan.is_none() {
+                eprintln!(
+                    "note: without --replan the decoder carries across chunks only for clients \
+                     that send the {step_key:?} key"
+                );
+            }
             let config = actionmap_server::Config {
                 obs_key,
                 max_message_bytes,
+                session: actionmap_server::SessionConfig {
+                    replan: replan.map(|k| k as usize),
+                    step_key,
+                    reset_key,
+                },
             };
             actionmap_server::serve(&host, port, policy, config, |addr| {
                 eprintln!("serving {} on ws://{addr}", head.display())

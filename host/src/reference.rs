@@ -1,5 +1,5 @@
-//! The core's reference path, allocating: one observation's forward pass, then every slot
-//! decoded. It is what faster or batched paths (the server, the trainer's evaluation) are
+//! The core's reference path, allocating: one observation's forward pass, then the chunk
+//! decoded (slot by slot, or jointly by a chain decoder, without a previous chunk). It is what faster or batched paths (the server, the trainer's evaluation) are
 //! checked against.
 //!
 //! ```
@@ -12,7 +12,7 @@
 //! # Ok::<(), actionmap_core::Error>(())
 //! ```
 
-use actionmap_core::{ChunkLogits, Decoder, Head, HeadKind, LogitsMut, TopK};
+use actionmap_core::{Action, ChunkLogits, Decoder, Head, HeadKind, LogitsMut, TopK};
 
 /// Actions `[T * D]` in robot units for one observation's `features` (`decoder` is ignored by a
 /// regression head).
@@ -34,8 +34,10 @@ pub fn actions(
                 LogitsMut::split_frame(s, &mut frame, t)?,
             )?;
             let mut top = Box::new(TopK::<1024, 4096>::new());
-            for slot in ChunkLogits::from_frame(s, &frame, t)?.iter() {
-                out.extend_from_slice(s.decode_action(decoder, slot, &mut top)?.as_slice());
+            let mut actions = vec![Action::default(); t];
+            let chunk = ChunkLogits::from_frame(s, &frame, t)?;
+            for a in s.decode_chunk(decoder, &chunk, None, &mut top, &mut actions)? {
+                out.extend_from_slice(a.as_slice());
             }
         }
         HeadKind::Regression => {

@@ -2,7 +2,7 @@
 //! decoder of the paper's ablation on the same logits.
 
 use actionmap_core::spec::HeadKind;
-use actionmap_core::{Decoder, TopK, ABLATION};
+use actionmap_core::{Action, Decoder, TopK, ABLATION};
 use actionmap_host::{tensors, Dataset};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -132,12 +132,32 @@ pub fn decode_rows(
     let dim = s.layout.dim();
     let per_row: Vec<Result<Vec<f32>, actionmap_core::Error>> = match s.kind {
         HeadKind::Heatmap => {
-            let slots: Vec<_> = cache.logits(s, rows)?.iter().collect();
-            slots
+            // One sample's chunk at a time: a chain decoder chooses over its slots.
+            let t = s.chunk().max(1);
+            let logits = cache.logits(s, rows)?;
+            let starts: Vec<usize> = (0..rows).step_by(t).collect();
+            starts
                 .into_par_iter()
                 .map_init(
-                    || Box::new(TopK::<1024, 4096>::new()),
-                    |top, slot| Ok(s.decode_action(decoder, slot, top)?.as_slice().to_vec()),
+                    || {
+                        (
+                            Box::new(TopK::<1024, 4096>::new()),
+                            vec![Action::default(); t],
+                        )
+                    },
+                    |(top, out), start| {
+                        let n = t.min(rows - start);
+                        let chunk =
+                            logits
+                                .window(start, n)
+                                .ok_or(actionmap_core::Error::Length {
+                                    what: actionmap_core::error::What::Logits,
+                                    expected: start + n,
+                                    actual: rows,
+                                })?;
+                        let decoded = s.decode_chunk(decoder, &chunk, None, top, out)?;
+                        Ok(decoded.iter().flat_map(|a| a.as_slice().to_vec()).collect())
+                    },
                 )
                 .collect()
         }

@@ -6,8 +6,9 @@
 
 use std::path::{Path, PathBuf};
 
+use actionmap_core::mode::distance2;
 use actionmap_core::spec::HeadKind;
-use actionmap_core::{Grid3, HeadSpec};
+use actionmap_core::{ChainParams, Decoder, Grid3, HeadSpec, Modes, SlotLogits, SlotModes, TopK};
 use actionmap_host::canvas::{render, text, text_width, Align, Area, CanvasError, DrawResult};
 use plotters::prelude::*;
 
@@ -79,6 +80,8 @@ const TRAIN_RAW: RGBColor = RGBColor(160, 196, 228);
 const TRAIN: RGBColor = RGBColor(31, 119, 180);
 const VAL: RGBColor = RGBColor(255, 127, 14);
 const DECODED: RGBColor = RGBColor(255, 40, 40);
+const CHOSEN: RGBColor = RGBColor(40, 220, 90);
+const DISCARDED: RGBColor = RGBColor(255, 170, 0);
 
 // Filled rectangles cover `[x0, x1) x [y0, y1)`; outlines include both corners.
 
@@ -373,6 +376,65 @@ struct Branch<'a> {
     p: Vec<f32>,
     truth: [f32; 3],
     decoded: [f32; 3],
+    /// The branch's modes (normalized points) and whether each is the one chosen.
+    modes: Vec<([f32; 3], bool)>,
+}
+
+/// The modes of one slot to mark on [`heatmaps`]'s figure, and the one chosen per branch.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ModeMarks {
+    /// The slot's modes ([`HeadSpec::slot_modes`]).
+    pub modes: SlotModes,
+    /// Index of the chosen translation mode.
+    pub trans: usize,
+    /// Index of the chosen rotation mode.
+    pub rot: usize,
+}
+
+impl ModeMarks {
+    /// The modes of `slot` under `decoder`'s mode search (`mode:64:0.3:1.0`'s for a decoder
+    /// without one), the chosen one per branch being the mode nearest the decoded action
+    /// (robot units; for the mode-seeking and chain decoders it is that mode's point).
+    pub fn of(
+        spec: &HeadSpec,
+        decoder: &Decoder,
+        slot: SlotLogits<'_>,
+        decoded: &[f32],
+    ) -> actionmap_core::Result<ModeMarks> {
+        let params = decoder
+            .mode_params()
+            .unwrap_or(ChainParams::default().modes);
+        let mut top = Box::new(TopK::<1024, 4096>::new());
+        let modes = spec.slot_modes(&params, slot, &mut top)?;
+        let anchor = spec.anchor(decoded)?;
+        let nearest = |g: &Grid3, m: &Modes, p: [f32; 3]| {
+            let d = |i: usize| {
+                m.as_slice()
+                    .get(i)
+                    .map_or(f32::INFINITY, |m| distance2(g, m.point, p))
+            };
+            (0..m.as_slice().len()).fold(0, |best, i| if d(i) < d(best) { i } else { best })
+        };
+        let rot = match (&spec.rot_grid, &modes.rot, anchor.rot) {
+            (Some(g), Some(m), Some(p)) => nearest(g, m, p),
+            _ => 0,
+        };
+        Ok(ModeMarks {
+            trans: nearest(&spec.trans_grid, &modes.trans, anchor.trans),
+            rot,
+            modes,
+        })
+    }
+}
+
+fn marks(modes: Option<&Modes>, chosen: usize) -> Vec<([f32; 3], bool)> {
+    modes.map_or_else(Vec::new, |m| {
+        m.as_slice()
+            .iter()
+            .enumerate()
+            .map(|(i, m)| (m.point, i == chosen))
+            .collect()
+    })
 }
 
 fn draw_row(area: &Area<'_>, b: &Branch<'_>, y0: i32) -> DrawResult {
@@ -437,6 +499,15 @@ fn draw_row(area: &Area<'_>, b: &Branch<'_>, y0: i32) -> DrawResult {
                 top + ((1.0 - fy) * f64::from(PANEL)).round() as i32,
             )
         };
+        // Discarded modes first, so the chosen one and the decoded cross stay on top.
+        for &(p, chosen) in b
+            .modes
+            .iter()
+            .filter(|m| !m.1)
+            .chain(b.modes.iter().filter(|m| m.1))
+        {
+            mode_marker(area, at(p), chosen)?;
+        }
         truth_marker(area, at(b.truth))?;
         decoded_marker(area, at(b.decoded))?;
     }
@@ -478,6 +549,20 @@ fn draw_row(area: &Area<'_>, b: &Branch<'_>, y0: i32) -> DrawResult {
 fn truth_marker(area: &Area<'_>, c: (i32, i32)) -> DrawResult {
     area.draw(&Circle::new(c, 8, BLACK.stroke_width(4)))?;
     area.draw(&Circle::new(c, 8, WHITE.stroke_width(2)))?;
+    Ok(())
+}
+
+/// A diamond: filled green for the chosen mode, an orange outline for a discarded one.
+fn mode_marker(area: &Area<'_>, (x, y): (i32, i32), chosen: bool) -> DrawResult {
+    let r = 7;
+    let pts = vec![(x, y - r), (x + r, y), (x, y + r), (x - r, y), (x, y - r)];
+    if chosen {
+        area.draw(&Polygon::new(pts.clone(), CHOSEN.filled()))?;
+        area.draw(&PathElement::new(pts, BLACK.stroke_width(1)))?;
+    } else {
+        area.draw(&PathElement::new(pts.clone(), BLACK.stroke_width(4)))?;
+        area.draw(&PathElement::new(pts, DISCARDED.stroke_width(2)))?;
+    }
     Ok(())
 }
 
@@ -530,13 +615,16 @@ fn check_input(
 /// `trans_logits` has `spec.trans_bins()` values and `rot_logits` `spec.rot_bins()` (ignored
 /// when the head has no rotation); `truth` and `decoded` are full action vectors in robot units
 /// (`spec.layout.dim()` values, the gripper ignored), placed on the grids with the spec's
-/// q01/q99 normalization and clamped into them. The PNG is [`heatmaps_size`].
+/// q01/q99 normalization and clamped into them. With `modes`, every mode of the slot is marked
+/// too: the chosen one (green diamond) and the discarded ones (orange outlines). The PNG is
+/// [`heatmaps_size`].
 pub fn heatmaps(
     model: &Model,
     trans_logits: &[f32],
     rot_logits: &[f32],
     truth: &[f32],
     decoded: &[f32],
+    modes: Option<&ModeMarks>,
     path: &Path,
 ) -> Result<(), PlotError> {
     let spec = &model.spec;
@@ -569,6 +657,7 @@ pub fn heatmaps(
         p: softmax(trans_logits),
         truth: pick(&ut, spec.layout.trans()),
         decoded: pick(&ud, spec.layout.trans()),
+        modes: marks(modes.map(|m| &m.modes.trans), modes.map_or(0, |m| m.trans)),
     }];
     if let (Some(grid), Some(dims)) = (spec.rot_grid, spec.layout.rot()) {
         branches.push(Branch {
@@ -578,6 +667,10 @@ pub fn heatmaps(
             p: softmax(rot_logits),
             truth: pick(&ut, dims),
             decoded: pick(&ud, dims),
+            modes: marks(
+                modes.and_then(|m| m.modes.rot.as_ref()),
+                modes.map_or(0, |m| m.rot),
+            ),
         });
     }
     let size = heatmaps_size(spec);
@@ -600,6 +693,14 @@ pub fn heatmaps(
         let dx = MARGIN + 32 + text_width("GROUND TRUTH", 2) + 40;
         decoded_marker(area, (dx, ly))?;
         text(area, "DECODED", (dx + 16, ly - 7), 2, Align::Left, TEXT)?;
+        if modes.is_some() {
+            let cx = dx + 16 + text_width("DECODED", 2) + 32;
+            mode_marker(area, (cx, ly), true)?;
+            text(area, "MODE KEPT", (cx + 14, ly - 7), 2, Align::Left, TEXT)?;
+            let ox = cx + 14 + text_width("MODE KEPT", 2) + 28;
+            mode_marker(area, (ox, ly), false)?;
+            text(area, "DISCARDED", (ox + 14, ly - 7), 2, Align::Left, TEXT)?;
+        }
         Ok(())
     })?)
 }
