@@ -5,18 +5,20 @@
 //! point lies between them, the one action that is wrong for both. Here the `k` largest logits
 //! are clustered instead: taken best first (larger logit, then lower index), each joins the
 //! nearest cluster whose peak is within `radius` (normalized units, wrapped on periodic axes) or
-//! starts a new one, up to [`MAX_MODES`]; a bin beyond that capacity and every cluster's reach
-//! still counts in the total weight but joins none. A cluster is a [`Mode`]: the softmax-weighted
+//! is its grid neighbour, or starts a new one, up to [`MAX_MODES`]; a bin beyond that capacity
+//! and every cluster's reach still counts in the total weight but joins none. (Neighbours always
+//! join: a blob centered between two bins has two equal peaks, which a radius below the bin
+//! step would split into two modes of one blob.) A cluster is a [`Mode`]: the softmax-weighted
 //! mean of its bins (at the decoder's temperature, the top-k decoder's weights), its share of the
 //! top-k weight, its peak. The mode-seeking decoder (`mode:K:R:T`) returns the point of the mode
 //! of largest share; [`crate::coherence`] chains modes over a chunk.
 //!
 //! Guarantees, each tested: the modes do not depend on the order the candidates come in (they
-//! are sorted first); every bin of a mode is within `radius` of its peak, so a decoded point is
-//! never further than `radius` from the peak of the mode it came from and two blobs further than
-//! `2 * radius` apart are never mixed; with one cluster (a single blob within `radius`) the point
-//! is the top-k soft-argmax's; the cost is a top-k selection plus `O(k log k + k * MAX_MODES)`
-//! whatever the ordering of the logits.
+//! are sorted first); every bin of a mode is within `reach = max(radius, neighbour_reach)` of its
+//! peak, so a decoded point is never further than `reach` from the peak of the mode it came from
+//! and two blobs further than `2 * reach` apart are never mixed; with one cluster (a single blob
+//! within `radius`) the point is the top-k soft-argmax's; the cost is a top-k selection plus
+//! `O(k log k + k * MAX_MODES)` whatever the ordering of the logits.
 //!
 //! ```
 //! use actionmap_core::{Axis, Decoder, Grid3, TopK};
@@ -162,9 +164,10 @@ impl ModeParams {
                 continue;
             };
             let mut nearest: Option<(usize, f32)> = None;
-            for (i, s) in seeds.iter().take(n).enumerate() {
+            for (i, (s, a)) in seeds.iter().zip(&acc).take(n).enumerate() {
                 let d2 = distance2(grid, p, *s);
-                if d2 <= r2 && nearest.is_none_or(|(_, best)| d2 < best) {
+                let near = d2 <= r2 || adjacent(grid, a.peak, c.index);
+                if near && nearest.is_none_or(|(_, best)| d2 < best) {
                     nearest = Some((i, d2));
                 }
             }
@@ -236,6 +239,19 @@ impl<'g> Cluster<'g> {
             bins: 0,
         }
     }
+}
+
+/// Whether flat bins `a` and `b` of `grid` are neighbours: at most one bin apart on every axis.
+fn adjacent(grid: &Grid3, a: u32, b: u32) -> bool {
+    match (grid.unravel(a as usize), grid.unravel(b as usize)) {
+        (Some(i), Some(j)) => i.iter().zip(&j).all(|(x, y)| x.abs_diff(*y) <= 1),
+        _ => false,
+    }
+}
+
+/// The distance from a bin's center to its farthest neighbour's: one step on every axis.
+pub fn neighbour_reach(grid: &Grid3) -> f32 {
+    distance2(grid, [0.0; 3], grid.axes().map(|a| a.step())).sqrt()
 }
 
 /// Squared distance between two points of `grid`, wrapped on periodic axes (`inf` when it

@@ -119,11 +119,11 @@ fn one_blob_within_the_radius_decodes_as_topk() {
 #[test]
 fn cluster_ignores_the_candidate_order_and_keeps_at_most_max_modes() {
     let g = line();
-    // Eleven isolated bins, two apart: more clusters than MAX_MODES.
+    // Eleven isolated bins, two apart (not neighbours): more clusters than MAX_MODES.
     let mut cands: Vec<Cand> = (0..11u32)
         .map(|i| Cand {
             value: 1.0 - i as f32 * 0.01,
-            index: 2 * i - (i > 5) as u32,
+            index: 2 * i,
         })
         .collect();
     let p = params(11, 0.05);
@@ -136,9 +136,24 @@ fn cluster_ignores_the_candidate_order_and_keeps_at_most_max_modes() {
     assert_eq!(m.len(), MAX_MODES);
     // The best peaks start the clusters; the last three candidates join none but count.
     let peaks: Vec<u32> = m.iter().map(|m| m.peak).collect();
-    assert_eq!(peaks, [0, 2, 4, 6, 8, 10, 11, 13]);
+    assert_eq!(peaks, [0, 2, 4, 6, 8, 10, 12, 14]);
     let total: f32 = (0..11).map(|i| (-(i as f32) * 0.01).exp()).sum();
     close(m[0].log_share, (1.0 / total).ln(), 1e-6);
+}
+
+#[test]
+fn grid_neighbours_join_their_peak_whatever_the_radius() {
+    // Two equal peaks side by side (a blob centered between bins 4 and 5), and a third peak
+    // two bins away: the neighbours make one mode at x = -0.55, the other stays apart.
+    let g = line();
+    let z = logits(21, &[(4, 2.0), (5, 2.0), (7, 1.9)]);
+    let mut s = TopK::<64, 64>::new();
+    let modes = params(3, 0.01).modes(&g, &z, &mut s).unwrap();
+    let m = modes.as_slice();
+    assert_eq!(m.len(), 2);
+    assert_eq!((m[0].peak, m[0].bins), (4, 2));
+    close(m[0].point[0], -0.55, 1e-6);
+    close3(m[1].point, [-0.3, 0.0, 0.0], 1e-6);
 }
 
 #[test]

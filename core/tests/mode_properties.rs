@@ -11,7 +11,7 @@
 
 use actionmap_core::coherence::{choose, MAX_SLOTS};
 use actionmap_core::math::Exp;
-use actionmap_core::mode::{distance2, MAX_MODES};
+use actionmap_core::mode::{distance2, neighbour_reach, MAX_MODES};
 use actionmap_core::synth::{self, Order, Rng};
 use actionmap_core::topk::{Cand, TopK};
 use actionmap_core::{Axis, Decoder, Grid3, ModeParams, Modes};
@@ -141,14 +141,29 @@ proptest! {
         }
         for mode in m {
             let peak = g.center(mode.peak as usize).unwrap();
-            // A mean of points within R of the peak is within R of it (circular means on a
-            // periodic axis stay within the arc of their points).
+            // A mean of points within the reach of the peak is within it (circular means on
+            // a periodic axis stay within the arc of their points).
+            let reach = p.radius.max(neighbour_reach(&g));
             let d = distance2(&g, mode.point, peak).sqrt();
-            prop_assert!(d <= p.radius * 1.0001 + 1e-5, "{mode:?}: {d} > {}", p.radius);
+            prop_assert!(d <= reach * 1.0001 + 1e-5, "{mode:?}: {d} > {reach}");
             prop_assert!(mode.point.iter().all(|v| v.is_finite()));
         }
         let strongest = Decoder::Mode(p).decode(&g, &z, &mut s).unwrap();
         prop_assert_eq!(strongest, m[0].point);
+    }
+
+    #[test]
+    fn a_blob_between_bins_is_one_mode_whatever_the_radius(
+        at in prop::array::uniform3(-0.9f32..0.9),
+        radius in 0.01f32..0.3,
+    ) {
+        // 8 bins per axis over [-1.2, 1.2]: a step of 0.34, beyond every radius here.
+        let g = Grid3::cube(Axis::padded(0.2, 1).unwrap(), [8, 8, 8]).unwrap();
+        let mut z = vec![0.0; g.bins()];
+        synth::blob_logits(&g, at, 0.15, 0.0, &mut Rng::new(2), &mut z).unwrap();
+        let p = ModeParams { k: 8, radius, temperature: 1.0, exp: Exp::Exact };
+        let modes = p.modes(&g, &z, &mut Scratch::new()).unwrap();
+        prop_assert_eq!(modes.as_slice().len(), 1, "{:?}", modes);
     }
 
     #[test]
@@ -182,15 +197,16 @@ proptest! {
     ) {
         let g = Grid3::cube(Axis::padded(0.2, 1).unwrap(), [24, 24, 12]).unwrap();
         let norm = dir.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-3);
-        let sep = 2.0 * radius + 0.5;
+        let reach = radius.max(neighbour_reach(&g));
+        let sep = 2.0 * reach + 0.5;
         let b = [0, 1, 2].map(|i| (a[i] + sep * dir[i] / norm).clamp(-1.0, 1.0));
         let ab = distance2(&g, a, b).sqrt();
-        prop_assume!(ab > 2.0 * radius + 0.4);
+        prop_assume!(ab > 2.0 * reach + 0.4);
         let z = two_blobs(&g, a, b, gap);
         let p = ModeParams { k, radius, temperature: 1.0, exp: Exp::Exact };
         let u = Decoder::Mode(p).decode(&g, &z, &mut Scratch::new()).unwrap();
-        // Within the radius (plus a bin's half diagonal, the peak bin's offset) of a blob.
-        let reach = radius + 0.5 * (0.104f32.powi(2) * 2.0 + 0.218f32.powi(2)).sqrt();
+        // Within the reach (plus half a bin's diagonal, the peak bin's offset) of a blob.
+        let reach = reach + 0.5 * neighbour_reach(&g);
         let (da, db) = (distance2(&g, u, a).sqrt(), distance2(&g, u, b).sqrt());
         prop_assert!(da.min(db) <= reach, "{u:?}: {da} from {a:?}, {db} from {b:?}");
         if gap > 0.7 {
