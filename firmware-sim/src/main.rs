@@ -9,7 +9,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use actionmap_controller::Config;
-use actionmap_core::{synth, Head};
+use actionmap_core::{synth, Decoder, Head};
 use actionmap_host::synthetic::Synthetic;
 use actionmap_host::{weights, Dataset};
 use clap::Parser;
@@ -56,6 +56,10 @@ struct Args {
     /// Decode units per tick.
     #[arg(long, default_value_t = 1)]
     units_per_tick: u8,
+    /// Decoder of the chunks (default: the head's), e.g. chain:16:0.3:0.2:1.0:carry; its k
+    /// must fit the controller's top-k capacity of 16.
+    #[arg(long)]
+    decoder: Option<Decoder>,
     /// Real time: busy-wait this many microseconds before each deadline.
     #[arg(long, default_value_t = 200)]
     spin_us: u64,
@@ -150,6 +154,7 @@ fn run(a: &Args) -> Result<(), SimError> {
     }
     let config = Config {
         units_per_tick: a.units_per_tick,
+        decoder: a.decoder,
         ..Config::default()
     };
     config.validate()?;
@@ -223,6 +228,10 @@ fn run(a: &Args) -> Result<(), SimError> {
         faults,
         config,
     };
+    let mut spec = spec;
+    if let Some(d) = a.decoder {
+        spec.decoder = d;
+    }
     let policy = SimPolicy::new(source, spec.clone());
     let rec = sim::run(&setup, policy, head)?;
     let run_info = serde_json::json!({

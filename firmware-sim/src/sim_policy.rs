@@ -7,10 +7,10 @@
 //! logits like a trained head's, with no weights needed. `Replay` runs a trained head's forward
 //! pass on a features file's observations in order. Nothing here allocates after construction.
 
-use actionmap_controller::{job, Chunk, Payload, Step, AXES};
+use actionmap_controller::{job, Chunk, Payload, Step, AXES, MAX_STEPS};
 use actionmap_core::{
-    synth, ActionLayout, AxisNorm, ChunkLogits, Decoder, Head, HeadKind, HeadSpec, InputMode,
-    LogitsMut, TopK,
+    synth, Action, ActionLayout, AxisNorm, ChunkLogits, Decoder, Head, HeadKind, HeadSpec,
+    InputMode, LogitsMut, TopK,
 };
 use actionmap_host::synthetic::{expert, EXPERT_STEP};
 use actionmap_host::Dataset;
@@ -238,13 +238,15 @@ impl<'h> SimPolicy<'h> {
     fn decode(&mut self, seq: u32, tick: u64, logits: &[f32]) -> actionmap_core::Result<Chunk> {
         let s = &self.spec;
         let mut chunk = Chunk::new(seq, tick);
-        for slot in ChunkLogits::from_frame(s, logits, s.chunk())?.iter() {
-            let a = s.decode_action(&self.decoder, slot, &mut self.topk)?;
+        let logits = ChunkLogits::from_frame(s, logits, s.chunk())?;
+        let mut actions = [Action::default(); MAX_STEPS];
+        let decoded = s.decode_chunk(&self.decoder, &logits, None, &mut self.topk, &mut actions)?;
+        for (slot, a) in logits.iter().zip(decoded) {
             let peak = s
                 .slot_confidence(&self.confidence, slot, &mut self.topk)?
                 .peak_mass();
             // The chunk holds the head's chunk (checked by the controller at start-up).
-            let _ = chunk.push(Step::from_action(&s.layout, &a, peak));
+            let _ = chunk.push(Step::from_action(&s.layout, a, peak));
         }
         Ok(chunk)
     }

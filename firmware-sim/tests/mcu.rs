@@ -13,9 +13,36 @@ fn host_scenario_decodes_every_observation_and_refuses_the_corrupted_chunk() {
     let mut out = String::new();
     let mut work = [0.0f32; actionmap_firmware_scenario::WORK_CAP];
     let s = actionmap_firmware_scenario::run(&mut out, &mut work, &mut || 0).unwrap();
-    assert_eq!((s.accepted, s.rejected), (4, 1), "{out}");
-    assert_eq!(out.lines().filter(|l| l.starts_with("action ")).count(), 32);
-    assert_eq!(out.lines().filter(|l| l.starts_with("tick ")).count(), 40);
+    // Two passes: the head's decoder, then the coherent chain carrying across chunks.
+    assert_eq!((s.accepted, s.rejected), (8, 2), "{out}");
+    assert_eq!(out.lines().filter(|l| l.starts_with("action ")).count(), 64);
+    assert_eq!(out.lines().filter(|l| l.starts_with("tick ")).count(), 80);
+    let passes: Vec<&str> = out.lines().filter(|l| l.starts_with("pass ")).collect();
+    assert_eq!(passes.len(), 2, "{out}");
+    assert!(
+        passes[1].starts_with("pass decoder=chain:16:0.3:0.2:1.0:carry "),
+        "{out}"
+    );
+    // The scenario's head is unimodal: the chain keeps each slot's one mode, which the
+    // mode-seeking and top-k soft-argmax decoders nearly agree on.
+    let (first, second) = out.split_at(out.find(passes[1]).unwrap());
+    let x0 = |text: &str| -> f32 {
+        let line = text
+            .lines()
+            .find(|l| l.starts_with("action seq=1 step=0 "))
+            .unwrap();
+        let x = line
+            .split_whitespace()
+            .find(|w| w.starts_with("x="))
+            .unwrap();
+        x[2..].split('/').next().unwrap().parse().unwrap()
+    };
+    assert!(
+        (x0(first) - x0(second)).abs() < 0.02,
+        "{} vs {}",
+        x0(first),
+        x0(second)
+    );
     assert!(
         out.contains("rejected: chunk 400 rejected: step 0 y is not finite"),
         "{out}"
@@ -48,7 +75,7 @@ fn firmware_under_qemu_matches_the_host() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(
-        stdout.contains("firmware matches the host: 32 decoded actions, 40 setpoints"),
+        stdout.contains("firmware matches the host: 64 decoded actions, 80 setpoints"),
         "{stdout}"
     );
 }

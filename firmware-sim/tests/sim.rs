@@ -64,6 +64,79 @@ fn mock_clock_is_bit_identical_and_depends_on_the_inputs() {
 }
 
 #[test]
+fn the_coherent_decoder_runs_in_the_loop_without_allocating_one_unit_per_tick() {
+    let spec = synthetic_spec([24, 24, 12], 8).unwrap();
+    let chain = "chain:16:0.3:0.2:1.0:carry".parse().unwrap();
+    let setup = |clock| Setup {
+        ticks: 3000,
+        policy_hz: 10.0,
+        input: Input::Logits,
+        clock,
+        faults: Faults::default(),
+        config: Config {
+            decoder: Some(chain),
+            ..Config::default()
+        },
+    };
+    let source = || Source::Synthetic {
+        rng: synth::Rng::new(4),
+        goal_ticks: 1000,
+    };
+    let mock = Clock::Mock { latency: 30 };
+    let a = sim::run(&setup(mock), SimPolicy::new(source(), spec.clone()), None).unwrap();
+    let b = sim::run(&setup(mock), SimPolicy::new(source(), spec.clone()), None).unwrap();
+    assert_eq!(a.allocations_in_loop, 0);
+    assert_eq!(
+        (a.hash, bits(&a)),
+        (b.hash, bits(&b)),
+        "bit-identical replay"
+    );
+    // 8 slots x (modes, confidence start, one block of 6912 bins) + the chain's choice.
+    assert!(a.stats.accepted > 20, "{:?}", a.stats);
+    assert!(
+        a.stats.decode_units <= a.ticks,
+        "at most one unit per tick: {:?}",
+        a.stats
+    );
+    assert_eq!(
+        a.stats.decode_units % 25,
+        0,
+        "25 units per chunk: {:?}",
+        a.stats
+    );
+    assert_eq!(
+        a.stats.decode_units / 25,
+        a.stats.accepted + a.stats.superseded
+    );
+    // The synthetic heatmaps are unimodal: the setpoint follows top-k's path closely.
+    let topk = run(mock, Input::Logits, 4, Faults::default());
+    let gap = a
+        .samples
+        .iter()
+        .zip(&topk.samples)
+        .map(|(x, y)| {
+            let d: f32 = x
+                .setpoint
+                .iter()
+                .zip(&y.setpoint)
+                .map(|(p, q)| (p - q).powi(2))
+                .sum();
+            d.sqrt()
+        })
+        .fold(0.0, f32::max);
+    let reach = topk
+        .samples
+        .iter()
+        .map(|s| s.setpoint.iter().map(|v| v * v).sum::<f32>().sqrt())
+        .fold(0.0, f32::max);
+    eprintln!("largest gap to top-k's path {gap}, reach {reach}");
+    assert!(
+        gap < 0.1 * reach,
+        "largest gap to top-k's path {gap}, reach {reach}"
+    );
+}
+
+#[test]
 fn the_loop_does_not_allocate() {
     let mock = run(
         Clock::Mock { latency: 30 },

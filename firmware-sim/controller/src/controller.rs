@@ -10,9 +10,9 @@
 //!   [`Config::units_per_tick`] decode units per tick.
 
 use actionmap_core::spec::HeadKind;
-use actionmap_core::{Decoder, Head, HeadSpec, TopK};
+use actionmap_core::{Anchor, Carry, ChunkModes, Decoder, Head, HeadSpec, TopK};
 
-use crate::chunk::{Chunk, AXES, MAX_STEPS};
+use crate::chunk::{Chunk, Step, AXES, MAX_STEPS};
 use crate::config::Config;
 use crate::error::Error;
 use crate::event::{Event, HoldReason, Reject};
@@ -105,6 +105,7 @@ pub struct Controller<'a, 'f, const K: usize = 16, const M: usize = 256> {
     confidence: Decoder,
     topk: TopK<K, M>,
     work: &'a mut [f32],
+    modes: ChunkModes,
     limiter: Limiter,
     plan: Option<Plan>,
     job: Option<Job<'f>>,
@@ -123,6 +124,31 @@ fn report(events: &mut heapless::Vec<Event, MAX_EVENTS>, stats: &mut Stats, e: E
     if events.push(e).is_err() {
         stats.dropped_events += 1;
     }
+}
+
+/// The plan's step running at `tick`, normalized onto the grids: what a carrying chain keeps
+/// to unless the new chunk's evidence outweighs the jump.
+fn anchor_at(spec: &HeadSpec, plan: &Plan, tick: u64) -> Option<Anchor> {
+    let step: &Step = plan
+        .chunk()
+        .steps
+        .get(usize::from(plan.step_index(tick)?))?;
+    let layout = &spec.layout;
+    let mut action = [0.0f32; actionmap_core::layout::MAX_DIM];
+    let rot = layout.rot();
+    let dims = layout.trans().into_iter().chain(rot.into_iter().flatten());
+    for (dim, &d) in dims.zip(&step.delta) {
+        *action.get_mut(dim)? = d;
+    }
+    if let Some(g) = layout.grip() {
+        let map = spec.gripper;
+        *action.get_mut(g)? = if step.gripper == Some(true) {
+            map.close
+        } else {
+            map.open
+        };
+    }
+    spec.anchor(action.get(..layout.dim())?).ok()
 }
 
 /// Elements of the work buffer for `spec`: one slot's logits plus the forward pass's scratch
@@ -166,10 +192,13 @@ impl<'a, 'f, const K: usize, const M: usize> Controller<'a, 'f, K, M> {
         }
         let decoder = cfg.decoder.unwrap_or(spec.decoder);
         decoder.validate()?;
-        let k = match decoder {
-            Decoder::TopK { k, .. } | Decoder::Mean { k } => usize::from(k),
-            _ => 1,
-        };
+        if matches!(decoder, Decoder::Chain(c) if c.carry == Carry::Ensemble) {
+            return Err(Error::Unsupported(
+                "a chain decoder with :ensemble (it needs the previous chunk's logits, which \
+                 the controller does not keep); use :carry",
+            ));
+        }
+        let k = decoder.top_k();
         if k > K {
             return Err(Error::TopK { k, max: K });
         }
@@ -189,6 +218,7 @@ impl<'a, 'f, const K: usize, const M: usize> Controller<'a, 'f, K, M> {
             head,
             topk: TopK::new(),
             work,
+            modes: ChunkModes::new(),
             limiter,
             plan: None,
             job: None,
@@ -363,6 +393,14 @@ impl<'a, 'f, const K: usize, const M: usize> Controller<'a, 'f, K, M> {
     ) {
         for _ in 0..self.cfg.units_per_tick {
             let Some(job) = self.job.as_mut() else { break };
+            let carries = matches!(self.decoder, Decoder::Chain(c) if c.carry != Carry::Off);
+            let anchor = if carries && job.chooses_next() {
+                self.plan
+                    .as_ref()
+                    .and_then(|p| anchor_at(&self.spec, p, job.obs_tick()))
+            } else {
+                None
+            };
             let mut ctx = Ctx {
                 spec: &self.spec,
                 head: self.head.as_ref(),
@@ -370,6 +408,8 @@ impl<'a, 'f, const K: usize, const M: usize> Controller<'a, 'f, K, M> {
                 confidence: &self.confidence,
                 topk: &mut self.topk,
                 work: self.work,
+                modes: &mut self.modes,
+                anchor,
             };
             self.stats.decode_units += 1;
             let progress = job.unit(&mut ctx);

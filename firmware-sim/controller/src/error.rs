@@ -61,6 +61,8 @@ pub enum Error {
     },
     /// A regression (L1) head: the controller gates on heatmap confidence.
     RegressionHead,
+    /// A decoder the controller cannot run, and why.
+    Unsupported(&'static str),
     /// The core refused the spec or decoder.
     Core(actionmap_core::Error),
 }
@@ -102,6 +104,7 @@ impl fmt::Display for Error {
             Error::RegressionHead => f.write_str(
                 "a regression head has no heatmap confidence to gate on; use a heatmap head",
             ),
+            Error::Unsupported(why) => write!(f, "unsupported decoder: {why}"),
             Error::Core(e) => write!(f, "{e}"),
         }
     }

@@ -2,11 +2,15 @@
 //!
 //! A unit is a single bounded call into the core: one slot's forward pass
 //! ([`Head::forward_slot`]), one slot's decode ([`HeadSpec::decode_action`]: translation,
-//! rotation, gripper), the start of a branch's confidence pass ([`Decoder::confidence_pass`]:
-//! the logits' check and maximum), or [`CONFIDENCE_BINS_PER_UNIT`] bins of it
-//! ([`ConfidencePass::advance`], the last one with [`ConfidencePass::finish`]). The controller
-//! spends [`crate::Config::units_per_tick`] units per tick, so the tick's worst case is its own
-//! constant work plus that many of the costliest unit, whatever the grid.
+//! rotation, gripper; for a chain decoder [`HeadSpec::slot_modes`], the slot's modes), the start
+//! of a branch's confidence pass ([`Decoder::confidence_pass`]: the logits' check and maximum),
+//! or [`CONFIDENCE_BINS_PER_UNIT`] bins of it ([`ConfidencePass::advance`], the last one with
+//! [`ConfidencePass::finish`]); a chain decoder ends with one more, the choice of one mode per
+//! slot over the chunk ([`HeadSpec::chain_actions`], `O(T * MAX_MODES^2)`), anchored with
+//! `:carry` on the plan's step at the frame's observation tick, which the controller knows
+//! exactly. The controller spends [`crate::Config::units_per_tick`] units per tick, so the
+//! tick's worst case is its own constant work plus that many of the costliest unit, whatever
+//! the grid.
 //!
 //! The confidence uses the decoder's exponential switched to the core's branch-free
 //! [`actionmap_core::math::exp_fast`] (within an ulp of the exact one; the gate compares it to
@@ -14,10 +18,11 @@
 
 use actionmap_core::math::Exp;
 use actionmap_core::{
-    Action, ChunkLogits, ConfidencePass, Decoder, Head, HeadSpec, LogitsMut, TopK,
+    Action, Anchor, ChunkLogits, ChunkModes, ConfidencePass, Decoder, Head, HeadSpec, LogitsMut,
+    TopK,
 };
 
-use crate::chunk::{Chunk, Step};
+use crate::chunk::{Chunk, Step, MAX_STEPS};
 use crate::event::Reject;
 use crate::queue::{Frame, Payload};
 
@@ -45,6 +50,8 @@ enum Stage {
     Decode,
     ConfTrans,
     ConfRot,
+    /// A chain decoder's choice over the whole chunk.
+    Chain,
 }
 
 /// Borrowed state a unit needs.
@@ -62,6 +69,10 @@ pub struct Ctx<'c, 'a, const K: usize, const M: usize> {
     pub topk: &'c mut TopK<K, M>,
     /// One slot's logits followed by the forward pass's scratch (features only).
     pub work: &'c mut [f32],
+    /// A chain decoder's slot modes so far.
+    pub modes: &'c mut ChunkModes,
+    /// The plan's step at the frame's observation tick, normalized (a carrying chain's anchor).
+    pub anchor: Option<Anchor>,
 }
 
 /// `decoder` with the fast exponential, for the confidence pass.
@@ -93,6 +104,8 @@ pub struct Job<'f> {
     stage: Stage,
     action: Option<Action>,
     peak: f32,
+    /// A chain decoder's per-slot confidences, kept until the chain has chosen.
+    peaks: [f32; MAX_STEPS],
     /// The current branch's confidence pass, once started.
     pass: Option<ConfidencePass>,
 }
@@ -124,6 +137,7 @@ impl<'f> Job<'f> {
             stage,
             action: None,
             peak: 1.0,
+            peaks: [1.0; MAX_STEPS],
             pass: None,
         })
     }
@@ -131,6 +145,16 @@ impl<'f> Job<'f> {
     /// The frame's sequence number.
     pub fn seq(&self) -> u32 {
         self.frame.seq
+    }
+
+    /// The tick of the frame's observation.
+    pub fn obs_tick(&self) -> u64 {
+        self.frame.obs_tick
+    }
+
+    /// Whether the next unit is a chain's choice (the one that reads the anchor).
+    pub fn chooses_next(&self) -> bool {
+        self.stage == Stage::Chain
     }
 
     /// Ends the job, giving back the frame's buffer.
@@ -156,6 +180,9 @@ impl<'f> Job<'f> {
     ) -> Result<Option<Chunk>, Reject> {
         let s = ctx.spec;
         let t = usize::from(self.slot);
+        if self.stage == Stage::Chain {
+            return self.choose(ctx).map(Some);
+        }
         let (slot_work, scratch) = split(ctx.work, ChunkLogits::frame_len(s, 1));
         if self.stage == Stage::Forward {
             let head = ctx.head.ok_or(Reject::NoHead)?;
@@ -179,12 +206,22 @@ impl<'f> Job<'f> {
             })?;
         let (trans, rot) = (slot.trans, slot.rot);
         match self.stage {
-            Stage::Forward => {}
+            Stage::Forward | Stage::Chain => {}
             Stage::Decode => {
-                let a = s
-                    .decode_action(ctx.decoder, slot, ctx.topk)
-                    .map_err(Reject::Decode)?;
-                self.action = Some(a);
+                if let Decoder::Chain(c) = ctx.decoder {
+                    if t == 0 {
+                        ctx.modes.clear();
+                    }
+                    let m = s
+                        .slot_modes(&c.modes, slot, ctx.topk)
+                        .map_err(Reject::Decode)?;
+                    ctx.modes.push(m).map_err(Reject::Decode)?;
+                } else {
+                    let a = s
+                        .decode_action(ctx.decoder, slot, ctx.topk)
+                        .map_err(Reject::Decode)?;
+                    self.action = Some(a);
+                }
                 self.stage = Stage::ConfTrans;
             }
             Stage::ConfTrans => {
@@ -219,9 +256,15 @@ impl<'f> Job<'f> {
     }
 
     fn finish_slot(&mut self, s: &HeadSpec) -> Result<Option<Chunk>, Reject> {
-        if let Some(a) = self.action.take() {
-            self.chunk
-                .push(Step::from_action(&s.layout, &a, self.peak))?;
+        match self.action.take() {
+            Some(a) => self
+                .chunk
+                .push(Step::from_action(&s.layout, &a, self.peak))?,
+            None => {
+                if let Some(p) = self.peaks.get_mut(usize::from(self.slot)) {
+                    *p = self.peak;
+                }
+            }
         }
         self.slot += 1;
         self.peak = 1.0;
@@ -229,14 +272,41 @@ impl<'f> Job<'f> {
             Payload::Logits => Stage::Decode,
             Payload::Features => Stage::Forward,
         };
-        if usize::from(self.slot) >= s.chunk() {
-            Ok(Some(core::mem::replace(
-                &mut self.chunk,
-                Chunk::new(self.frame.seq, self.frame.obs_tick),
-            )))
-        } else {
-            Ok(None)
+        if usize::from(self.slot) < s.chunk() {
+            return Ok(None);
         }
+        if self.chunk.steps.len() < s.chunk() {
+            // A chain decoder's slots have modes, not steps yet: one more unit chooses.
+            self.stage = Stage::Chain;
+            return Ok(None);
+        }
+        Ok(Some(self.take_chunk()))
+    }
+
+    /// The chain's choice over the chunk's modes, then the chunk of its steps.
+    fn choose<const K: usize, const M: usize>(
+        &mut self,
+        ctx: &mut Ctx<'_, '_, K, M>,
+    ) -> Result<Chunk, Reject> {
+        let Decoder::Chain(params) = ctx.decoder else {
+            return Err(Reject::Decode(actionmap_core::Error::DecoderText));
+        };
+        let s = ctx.spec;
+        let mut actions = [Action::default(); MAX_STEPS];
+        let chosen = s
+            .chain_actions(params, ctx.modes, ctx.anchor.as_ref(), &mut actions)
+            .map_err(Reject::Decode)?;
+        for (a, &peak) in chosen.iter().zip(&self.peaks) {
+            self.chunk.push(Step::from_action(&s.layout, a, peak))?;
+        }
+        Ok(self.take_chunk())
+    }
+
+    fn take_chunk(&mut self) -> Chunk {
+        core::mem::replace(
+            &mut self.chunk,
+            Chunk::new(self.frame.seq, self.frame.obs_tick),
+        )
     }
 }
 

@@ -2,8 +2,9 @@
 //!
 //! Runs the shared scenario ([`actionmap_firmware_scenario::run`]: the embedded head's forward
 //! pass and decode spread over the control ticks, 400 ticks of setpoints, a corrupted chunk
-//! refused) and prints its lines over semihosting, then times the decoder on synthetic
-//! heatmaps of several grid sizes (lines starting with `bench`, not compared with the host).
+//! refused; then again with the coherent chain decoder) and prints its lines over semihosting,
+//! then times the decoder, the mode search and the chain's choice on synthetic heatmaps of
+//! several grid sizes (lines starting with `bench`, not compared with the host).
 //! Exits 0 when the scenario ran, 1 otherwise.
 
 #![no_std]
@@ -11,6 +12,7 @@
 
 use core::fmt::Write;
 
+use actionmap_core::coherence::choose;
 use actionmap_core::{synth, Axis, Decoder, Grid3, TopK};
 use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m::peripheral::{DWT, SYST};
@@ -70,10 +72,14 @@ impl Counter {
     }
 }
 
-/// Decode and confidence cycles on a synthetic heatmap per grid size.
+/// Decode, mode search, chain choice and confidence cycles on a synthetic heatmap per grid size.
 fn bench(logits: &mut [f32], topk: &mut TopK<16, 256>, counter: &mut Counter) {
     let decoder = Decoder::default();
     let confidence = actionmap_controller::job::confidence_decoder(&decoder);
+    let chain = actionmap_firmware_scenario::CHAIN;
+    let (Some(modes), Decoder::Chain(params)) = (chain.mode_params(), chain) else {
+        return;
+    };
     for shape in [[8, 8, 4], [16, 16, 8], [24, 24, 12], [48, 48, 24]] {
         let bins: usize = shape.iter().product();
         let (Ok(axis), Some(z)) = (Axis::padded(0.2, 1), logits.get_mut(..bins)) else {
@@ -91,12 +97,22 @@ fn bench(logits: &mut [f32], topk: &mut TopK<16, 256>, counter: &mut Counter) {
         let t1 = counter.read();
         let c = confidence.confidence(&grid, z, topk);
         let t2 = counter.read();
-        match (u, c) {
-            (Ok(u), Ok(c)) => println!(
-                "bench grid={}x{}x{} bins={bins} unit={} decode={} confidence={} u=[{:.3},{:.3},{:.3}] peak_mass={:.3}",
-                shape[0], shape[1], shape[2], counter.name(), t1.wrapping_sub(t0), t2.wrapping_sub(t1), u[0], u[1], u[2], c.peak_mass
+        let m = modes.modes(&grid, z, topk);
+        let t3 = counter.read();
+        // The chain's choice over an 8-slot chunk of these modes (its last unit).
+        let slots = [m.unwrap_or_default(); 8];
+        let mut picked = [0u8; 8];
+        let chosen = choose(&grid, &slots, params.smooth, None, &mut picked);
+        let t4 = counter.read();
+        match (u, c, m, chosen) {
+            (Ok(u), Ok(c), Ok(m), Ok(())) => println!(
+                "bench grid={}x{}x{} bins={bins} unit={} decode={} confidence={} modes={} chain8={} n_modes={} u=[{:.3},{:.3},{:.3}] peak_mass={:.3}",
+                shape[0], shape[1], shape[2], counter.name(), t1.wrapping_sub(t0), t2.wrapping_sub(t1),
+                t3.wrapping_sub(t2), t4.wrapping_sub(t3), m.as_slice().len(), u[0], u[1], u[2], c.peak_mass
             ),
-            (Err(e), _) | (_, Err(e)) => println!("bench grid={shape:?} failed: {e}"),
+            (Err(e), ..) | (_, Err(e), ..) | (.., Err(e), _) | (.., Err(e)) => {
+                println!("bench grid={shape:?} failed: {e}")
+            }
         }
     }
 }

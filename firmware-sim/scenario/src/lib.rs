@@ -3,9 +3,11 @@
 //! It embeds a small trained head (`data/head.amap`, 16x16x8 translation grid, `xyz g`) and
 //! [`OBSERVATIONS`] held-out observations of the trainer's synthetic reaching set
 //! (`data/features.f32`), both written by `cargo run --release -p actionmap-cli --bin
-//! make-mcu-data`. [`run`] drives the controller for [`TICKS`] ticks: every 100 ticks the next
-//! observation arrives as a features frame (the forward pass and decode run inside the ticks),
-//! one corrupted chunk is sent and must be refused, and everything is printed as lines of text.
+//! make-mcu-data`. [`run`] drives the controller for [`TICKS`] ticks, twice: with the head's
+//! decoder and with [`CHAIN`], the temporally coherent decoder carrying the executed mode across
+//! chunks. Every 100 ticks the next observation arrives as a features frame (the forward pass
+//! and decode run inside the ticks), one corrupted chunk is sent and must be refused, and
+//! everything is printed as lines of text.
 //! The same function runs on the host and on the microcontroller, so their outputs must match
 //! line for line; floats are printed with their bit patterns, so "match" means bit-identical.
 //!
@@ -13,8 +15,9 @@
 //! let mut out = String::new();
 //! let mut work = [0.0f32; actionmap_firmware_scenario::WORK_CAP];
 //! let summary = actionmap_firmware_scenario::run(&mut out, &mut work, &mut || 0)?;
-//! assert_eq!(summary.accepted, actionmap_firmware_scenario::OBSERVATIONS as u64);
+//! assert_eq!(summary.accepted, 2 * actionmap_firmware_scenario::OBSERVATIONS as u64);
 //! assert!(out.lines().any(|l| l.starts_with("action seq=1 step=0 ")));
+//! assert!(out.contains("pass decoder=chain:16:0.3:0.2:1.0:carry"));
 //! # Ok::<(), actionmap_firmware_scenario::Error>(())
 //! ```
 #![no_std]
@@ -24,7 +27,9 @@
 use core::fmt::{self, Write};
 
 use actionmap_controller::{Chunk, Config, Controller, Frame, Msg, Payload, QueueLink, Step, AXES};
-use actionmap_core::{Aligned, Head};
+use actionmap_core::coherence::{Carry, ChainParams};
+use actionmap_core::math::Exp;
+use actionmap_core::{Aligned, Decoder, Head, ModeParams};
 use heapless::spsc::Queue;
 
 /// The embedded weights file.
@@ -43,6 +48,17 @@ pub const OBS_PERIOD: u64 = 100;
 pub const WORK_CAP: usize = 4096;
 /// Print the setpoint every this many ticks.
 pub const PRINT_EVERY: u64 = 10;
+/// The second pass's decoder: `chain:16:0.3:0.2:1.0:carry` (k within the controller's 16).
+pub const CHAIN: Decoder = Decoder::Chain(ChainParams {
+    modes: ModeParams {
+        k: 16,
+        radius: 0.3,
+        temperature: 1.0,
+        exp: Exp::Exact,
+    },
+    smooth: 0.2,
+    carry: Carry::Mode,
+});
 
 /// What can stop the scenario.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -101,11 +117,12 @@ pub struct Summary {
     pub max_tick_at: u64,
 }
 
-/// The controller settings of the scenario.
-pub fn config() -> Config {
+/// The controller settings of the scenario with `decoder` (`None`: the head's).
+pub fn config(decoder: Option<Decoder>) -> Config {
     Config {
         // The synthetic set's steps reach 0.05 per step; the box is the set's reach.
         units_per_tick: 1,
+        decoder,
         ..Config::default()
     }
 }
@@ -162,11 +179,32 @@ fn write_chunk(out: &mut impl Write, c: &Chunk) -> fmt::Result {
 }
 
 /// Runs the scenario, writing its lines to `out`; `clock` is read before and after each tick
-/// (return 0 where no cycle counter exists).
+/// (return 0 where no cycle counter exists). The summary counts both passes and keeps the
+/// slowest tick of either.
 pub fn run(
     out: &mut impl Write,
     work: &mut [f32; WORK_CAP],
     clock: &mut impl FnMut() -> u32,
+) -> Result<Summary, Error> {
+    let mut summary = Summary::default();
+    for decoder in [None, Some(CHAIN)] {
+        let s = pass(out, work, clock, decoder)?;
+        summary.accepted += s.accepted;
+        summary.rejected += s.rejected;
+        summary.decode_units += s.decode_units;
+        if s.max_tick_cycles > summary.max_tick_cycles {
+            (summary.max_tick_cycles, summary.max_tick_at) = (s.max_tick_cycles, s.max_tick_at);
+        }
+    }
+    Ok(summary)
+}
+
+/// One pass of the scenario with `decoder` (`None`: the head's).
+fn pass(
+    out: &mut impl Write,
+    work: &mut [f32; WORK_CAP],
+    clock: &mut impl FnMut() -> u32,
+    decoder: Option<Decoder>,
 ) -> Result<Summary, Error> {
     let head = Head::from_bytes(&HEAD.0).map_err(Error::Core)?;
     let spec = head.spec().clone();
@@ -185,7 +223,8 @@ pub fn run(
     })?;
     writeln!(
         out,
-        "head trans={:?} chunk={} params={} decoder={}",
+        "pass decoder={} head trans={:?} chunk={} params={} head decoder={}",
+        decoder.unwrap_or(spec.decoder),
         spec.trans_grid.shape(),
         spec.chunk(),
         head.params().len(),
@@ -196,7 +235,8 @@ pub fn run(
         features(i, o)?;
     }
     let mut ctl: Controller<'_, '_> =
-        Controller::with_head(config(), head, work, [0.0; AXES]).map_err(Error::Controller)?;
+        Controller::with_head(config(decoder), head, work, [0.0; AXES])
+            .map_err(Error::Controller)?;
     let mut inbox = Queue::<Msg<'_>, 4>::new();
     let mut returns = Queue::<&mut [f32], 8>::new();
     let (mut tx, rx) = inbox.split();
