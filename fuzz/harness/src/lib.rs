@@ -7,6 +7,7 @@
 //! Every function panics (which libFuzzer reports as a crash) when the library panics, returns
 //! NaN or an out-of-grid point, rejects an input it must accept, or accepts one it must reject.
 
+use actionmap_core::coherence::{choose, product_of_experts, MAX_SLOTS};
 use actionmap_core::error::Error;
 use actionmap_core::format::{self, File, MAGIC, PREAMBLE, VERSION};
 use actionmap_core::layout::MAX_DIM;
@@ -14,7 +15,8 @@ use actionmap_core::math::Exp;
 use actionmap_core::spec::{Action, HeadKind};
 use actionmap_core::topk::{argmax, MAX_CHUNKS, MAX_TOPK};
 use actionmap_core::{
-    ActionLayout, Axis, Decoder, Grid3, Head, HeadSpec, LogitsMut, SlotLogits, TopK, ABLATION,
+    ActionLayout, Axis, Carry, ChainParams, ChunkLogits, Decoder, Grid3, Head, HeadSpec, LogitsMut,
+    ModeParams, SlotLogits, TopK, ABLATION,
 };
 use actionmap_host::AlignedBytes;
 
@@ -234,6 +236,29 @@ fn forward_and_decode(head: &Head<'_>) {
     );
 
     let mut topk = Box::new(BigTopK::new());
+    // The whole chunk at once (a chain decoder chooses over it), as the server decodes it.
+    let chunk = ChunkLogits::new(s, &trans, &rot, &grip)
+        .unwrap_or_else(|e| panic!("a forward pass's outputs as a chunk: {e}"));
+    let mut actions = vec![Action::default(); s.chunk()];
+    match s.decode_chunk(&s.decoder, &chunk, None, &mut topk, &mut actions) {
+        Ok(all) => {
+            for a in all {
+                check_decoded(s, &format!("decode_chunk({})", s.decoder), a, true);
+            }
+        }
+        Err(e @ Error::TopKTooLarge { .. }) => assert!(
+            needs_more_than::<MAX_TOPK>(&s.decoder, nt)
+                || needs_more_than::<MAX_TOPK>(&s.decoder, nr),
+            "decode_chunk({}): {e}",
+            s.decoder
+        ),
+        Err(e @ Error::TooLarge { .. }) => assert!(
+            matches!(s.decoder, Decoder::Chain(_)) && s.chunk() > MAX_SLOTS,
+            "decode_chunk({}): {e}",
+            s.decoder
+        ),
+        Err(e) => panic!("decode_chunk({}) of a forward pass: {e}", s.decoder),
+    }
     for t in 0..s.chunk() {
         let (zt, zr, zg) = (
             &trans[t * nt..(t + 1) * nt],
@@ -323,10 +348,7 @@ fn sane(s: &HeadSpec) -> bool {
 
 /// Whether decoder `d` asks a `TopK<K, _>` for more than `K` entries of `n` logits.
 fn needs_more_than<const K: usize>(d: &Decoder, n: usize) -> bool {
-    match *d {
-        Decoder::TopK { k, .. } | Decoder::Mean { k } => usize::from(k).min(n) > K,
-        _ => false,
-    }
+    d.top_k().min(n) > K
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -340,17 +362,23 @@ pub const LOGITS_HEADER: usize = 19;
 ///
 /// | bytes | content |
 /// |---|---|
-/// | 0 | decoder: bits 0-1 `topk`/`softargmax`/`mean`/`argmax`, bit 2 fast `exp`, bit 3 tiny scratch |
+/// | 0 | decoder: bits 0-1 `topk`/`softargmax`/`mean`/`argmax`, bit 2 fast `exp`, bit 3 tiny scratch, bits 4-5 the family: 0 those four, 1 `mode`, 2 `chain`, 3 `chain:...:carry` |
 /// | 1..3 | k, u16 LE |
 /// | 3..7 | temperature, f32 LE |
-/// | 7..10 | bins per axis, `(b & 15) + 1`; bit 7 makes the axis periodic |
-/// | 10 | bounds: below 0x80 `[-(1 + pad), 1 + pad]` with `pad = (b & 15) / 10`, else raw |
+/// | 7..10 | bins per axis, `(b & 15) + 1`; bit 7 makes the axis periodic; bits 4-6 of byte 7 pick the chain's S ([`SMOOTHS`]) |
+/// | 10 | bounds: below 0x80 `[-(1 + pad), 1 + pad]` with `pad = (b & 15) / 10`, else raw; bits 4-6 pick the mode radius ([`RADII`]) |
 /// | 11..19 | raw `lo`, `hi`, f32 LE |
 /// | 19.. | logits, f32 LE (zero-padded or cut to the grid's size) |
 #[derive(Debug, Clone, PartialEq)]
 pub struct LogitsInput {
-    /// 0 top-k, 1 soft-argmax, 2 mean, 3 argmax.
+    /// 0 top-k, 1 soft-argmax, 2 mean, 3 argmax (family 0).
     pub kind: u8,
+    /// 0 the decoders above, 1 mode-seeking, 2 chain, 3 chain with a carry.
+    pub family: u8,
+    /// Index into [`RADII`].
+    pub radius: u8,
+    /// Index into [`SMOOTHS`].
+    pub smooth: u8,
     /// micromath's `exp`.
     pub fast: bool,
     /// Decode with a `TopK<16, 4>` instead of the default scratch.
@@ -370,6 +398,12 @@ pub struct LogitsInput {
     /// The logits.
     pub logits: Vec<f32>,
 }
+
+/// Mode radii a `decode_logits` input picks from: ordinary ones and extremes (a radius whose
+/// square underflows, one beyond any grid).
+pub const RADII: [f32; 8] = [0.05, 0.1, 0.2, 0.3, 0.5, 1.0, 1e-30, 1e30];
+/// Chain smoothness values an input picks from, with the same extremes.
+pub const SMOOTHS: [f32; 8] = [0.05, 0.1, 0.2, 0.5, 1.0, 3.0, 1e-30, 1e30];
 
 fn f32_at(b: &[u8], at: usize) -> f32 {
     let mut w = [0u8; 4];
@@ -391,6 +425,9 @@ impl LogitsInput {
             .collect();
         LogitsInput {
             kind: h[0] & 3,
+            family: (h[0] >> 4) & 3,
+            radius: (h[10] >> 4) & 7,
+            smooth: (h[7] >> 4) & 7,
             fast: h[0] & 4 != 0,
             small_scratch: h[0] & 8 != 0,
             k: u16::from_le_bytes([h[1], h[2]]),
@@ -405,18 +442,24 @@ impl LogitsInput {
 
     /// The bytes [`LogitsInput::from_bytes`] reads back as `self`.
     pub fn to_bytes(&self) -> Vec<u8> {
-        let mut b =
-            vec![(self.kind & 3) | u8::from(self.fast) << 2 | u8::from(self.small_scratch) << 3];
+        let mut b = vec![
+            (self.kind & 3)
+                | u8::from(self.fast) << 2
+                | u8::from(self.small_scratch) << 3
+                | (self.family & 3) << 4,
+        ];
         b.extend_from_slice(&self.k.to_le_bytes());
         b.extend_from_slice(&self.temperature.to_le_bytes());
-        for (&n, &p) in self.bins.iter().zip(&self.periodic) {
-            b.push((n.clamp(1, 16) - 1) | u8::from(p) << 7);
+        for (a, (&n, &p)) in self.bins.iter().zip(&self.periodic).enumerate() {
+            let smooth = if a == 0 { (self.smooth & 7) << 4 } else { 0 };
+            b.push((n.clamp(1, 16) - 1) | u8::from(p) << 7 | smooth);
         }
         let (lo, hi) = self.bounds.unwrap_or((0.0, 0.0));
+        let radius = (self.radius & 7) << 4;
         b.push(if self.bounds.is_some() {
-            0x80
+            0x80 | radius
         } else {
-            self.pad_tenths & 15
+            (self.pad_tenths & 15) | radius
         });
         b.extend_from_slice(&lo.to_le_bytes());
         b.extend_from_slice(&hi.to_le_bytes());
@@ -429,6 +472,25 @@ impl LogitsInput {
     /// The decoder the input names (not validated).
     pub fn decoder(&self) -> Decoder {
         let exp = if self.fast { Exp::Fast } else { Exp::Exact };
+        let modes = ModeParams {
+            k: self.k,
+            radius: RADII[usize::from(self.radius & 7)],
+            temperature: self.temperature,
+            exp,
+        };
+        let chain = |carry| {
+            Decoder::Chain(ChainParams {
+                modes,
+                smooth: SMOOTHS[usize::from(self.smooth & 7)],
+                carry,
+            })
+        };
+        match self.family & 3 {
+            1 => return Decoder::Mode(modes),
+            2 => return chain(Carry::Off),
+            3 => return chain(Carry::Mode),
+            _ => {}
+        }
         match self.kind & 3 {
             0 => Decoder::TopK {
                 k: self.k,
@@ -485,6 +547,7 @@ pub fn decode_logits(data: &[u8]) {
         }
         check_decode(&grid, &d, &z, &mut topk);
         check_select(&z, &order, k, &mut topk);
+        check_chain(&grid, &d, &z, &mut topk);
     } else {
         let mut topk = Box::new(BigTopK::new());
         if input.logits.len() != bins {
@@ -496,6 +559,7 @@ pub fn decode_logits(data: &[u8]) {
         for a in ABLATION {
             check_decode(&grid, &a, &z, &mut topk);
         }
+        check_chain(&grid, &d, &z, &mut topk);
     }
     match argmax(&z) {
         Ok(i) => {
@@ -507,6 +571,66 @@ pub fn decode_logits(data: &[u8]) {
             assert!(!z[index].is_finite(), "NonFinite names a finite logit");
         }
         Err(e) => panic!("argmax: {e}"),
+    }
+}
+
+/// A mode-seeking or chain decoder's modes, and a chain over three slots made of the logits,
+/// their reverse and their product with the reverse (anchored at the grid's first bin for a
+/// carrying chain): never a panic, every choice one of its slot's modes, every point in the
+/// grid; invalid parameters and bad logits give the errors [`check_decode`] expects.
+fn check_chain<const K: usize, const M: usize>(
+    grid: &Grid3,
+    d: &Decoder,
+    z: &[f32],
+    topk: &mut TopK<K, M>,
+) {
+    let Some(params) = d.mode_params() else {
+        return;
+    };
+    if !must_accept::<K>(grid, d, z) {
+        if let Ok(m) = params.modes(grid, z, topk) {
+            panic!("{d}: modes of logits it must reject: {m:?}");
+        }
+        return;
+    }
+    let rev: Vec<f32> = z.iter().rev().copied().collect();
+    let mut prod = z.to_vec();
+    product_of_experts(&rev, &mut prod, d.exp())
+        .unwrap_or_else(|e| panic!("product of two finite heatmaps: {e}"));
+    let mut slots = Vec::new();
+    for (what, logits) in [
+        ("logits", z),
+        ("reversed", &rev[..]),
+        ("product", &prod[..]),
+    ] {
+        let m = params
+            .modes(grid, logits, topk)
+            .unwrap_or_else(|e| panic!("{d}: modes of the {what}: {e}"));
+        assert!(!m.as_slice().is_empty(), "{d}: no mode in the {what}");
+        for mode in m.as_slice() {
+            check_point(grid, d, mode.point);
+            assert!(
+                mode.log_share <= 1e-6 && !mode.log_share.is_nan(),
+                "{d}: {mode:?}"
+            );
+        }
+        slots.push(m);
+    }
+    let smooth = match d {
+        Decoder::Chain(c) => c.smooth,
+        _ => 1.0,
+    };
+    let anchor = matches!(d, Decoder::Chain(c) if c.carry != Carry::Off)
+        .then(|| grid.center(0))
+        .flatten();
+    let mut picked = [0u8; 3];
+    choose(grid, &slots, smooth, anchor, &mut picked)
+        .unwrap_or_else(|e| panic!("{d}: chain over three slots: {e}"));
+    for (m, &i) in slots.iter().zip(&picked) {
+        assert!(
+            usize::from(i) < m.as_slice().len(),
+            "{d}: chose mode {i} of {m:?}"
+        );
     }
 }
 

@@ -78,6 +78,9 @@ fn logits_seeds() -> Vec<Vec<u8>> {
     let ties = |n: usize| -> Vec<f32> { (0..n).map(|i| (i % 7) as f32).collect() };
     let base = LogitsInput {
         kind: 0,
+        family: 0,
+        radius: 3,
+        smooth: 2,
         fast: false,
         small_scratch: false,
         k: 10,
@@ -133,6 +136,33 @@ fn logits_seeds() -> Vec<Vec<u8>> {
             temperature: 0.1,
             bins: [16, 16, 16],
             logits: wave(4096),
+            ..base.clone()
+        },
+        LogitsInput {
+            family: 1,
+            k: 64,
+            bins: [12, 12, 6],
+            logits: wave(864),
+            ..base.clone()
+        },
+        LogitsInput {
+            family: 2,
+            k: 32,
+            radius: 6,
+            smooth: 6,
+            bins: [8, 8, 4],
+            periodic: [true, false, false],
+            logits: ties(256),
+            ..base.clone()
+        },
+        LogitsInput {
+            family: 3,
+            small_scratch: true,
+            k: 16,
+            radius: 7,
+            smooth: 7,
+            bins: [16, 16, 1],
+            logits: wave(256),
             ..base
         },
     ];
@@ -147,6 +177,11 @@ fn spec_seeds() -> Vec<Vec<u8>> {
         "softargmax:0.5:fast",
         "mean:1",
         " argmax ",
+        "mode:64:0.3:1.0",
+        "mode:10:0.2:fast",
+        "chain:64:0.3:0.2:1.0",
+        "chain:32:0.25:0.1:carry",
+        "chain:32:0.25:0.1:0.5:ensemble:fast",
         "xyz rpy g",
         "xyz g",
         "rpy xyz",
