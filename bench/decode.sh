@@ -9,8 +9,9 @@
 #    venv target/bench-venv, created if missing) on those same logits, pinned to the same core
 #    with one BLAS/OpenMP thread;
 # 4. prints a Markdown table of the medians (bench/decode_report.py) and exits non-zero if a
-#    target is missed: one 7-D action <= 10 us, adversarial orderings within 3x of random,
-#    numpy at least 10x slower on the random logits.
+#    target is missed: one 7-D action <= 10 us, adversarial orderings within 3x of random (the
+#    top-k decoder, and the mode-seeking and chain decoders beside topk:64:1.0), numpy at least
+#    10x slower on the random logits.
 #
 # Environment: BENCH_CPU (core to pin to, default 1), BENCH_ARGS (extra Criterion arguments,
 # e.g. "--measurement-time 5"), PYTHON (interpreter for the venv, default python3.11),
@@ -52,7 +53,8 @@ fi
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r bench/requirements.txt
 
 echo "== criterion (pinned: ${pin[*]:-no})" >&2
-rm -rf "$CRITERION_HOME/decode_action" "$CRITERION_HOME/decode_chunk8" "$CRITERION_HOME/softargmax"
+rm -rf "$CRITERION_HOME/decode_action" "$CRITERION_HOME/decode_chunk8" "$CRITERION_HOME/softargmax" \
+    "$CRITERION_HOME/multimodal_chunk8"
 # shellcheck disable=SC2086 # BENCH_ARGS is a list of words on purpose
 ${pin[@]+"${pin[@]}"} cargo bench --quiet -p actionmap-core --bench decode -- ${BENCH_ARGS:-} >&2
 

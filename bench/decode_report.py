@@ -69,6 +69,18 @@ def main():
         if group == "decode_action" and base > ACTION_US:
             missed.append(f"one 7-D action takes {base:.2f} us (> {ACTION_US} us)")
 
+    multi = []
+    for name, spec in [("topk64", "topk:64:1.0"), ("mode", "mode:64:0.3:1.0"),
+                       ("chain", "chain:64:0.3:0.2:1.0")]:
+        us = {c: median_us(args.criterion, "multimodal_chunk8", f"{name}-{c}") for c in CASES}
+        multi.append((name, spec, us))
+    peer = multi[0][2]
+    for name, spec, us in multi[1:]:
+        for c in CASES:
+            if c != "random" and us[c] / us["random"] > ADVERSARIAL_X:
+                missed.append(f"{spec} on {c} is {us[c] / us['random']:.2f}x random "
+                              f"(> {ADVERSARIAL_X}x)")
+
     exact = median_us(args.criterion, "softargmax", "exact")
     quick = median_us(args.criterion, "softargmax", "fast")
     sa, tk = fast["softargmax"], fast["topk"]
@@ -80,6 +92,14 @@ def main():
     print("| case | Rust median (us) | vs random | numpy median (us) | numpy / Rust |")
     print("| --- | ---: | ---: | ---: | ---: |")
     print("\n".join(rows))
+    print()
+    print("| 8-slot chunk | " + " | ".join(CASES) + " | worst / random | "
+          "random vs `topk:64:1.0` |")
+    print("| --- |" + " ---: |" * (len(CASES) + 2))
+    for name, spec, us in multi:
+        worst = max(us[c] for c in CASES[1:]) / us["random"]
+        print(f"| `{spec}` | " + " | ".join(f"{us[c]:.1f} us" for c in CASES)
+              + f" | {worst:.2f}x | {us['random'] / peer['random']:.2f}x |")
     print()
     print("| full-grid soft-argmax, 48x48x24, T = 1 | median (us) | speed-up | "
           "max abs error | mean abs error |")

@@ -4,6 +4,9 @@
 //! - `decode_action/CASE`: one 7-D action with `HeadSpec::decode_action` and the default
 //!   decoder `topk:10:1.0`, for the orderings `random`, `ascending`, `descending`, `equal`;
 //! - `decode_chunk8/CASE`: the whole 8-slot chunk, same orderings;
+//! - `multimodal_chunk8/{topk64,mode,chain}-CASE`: the 8-slot chunk with `topk:64:1.0`, the
+//!   mode-seeking `mode:64:0.3:1.0` and the chain `chain:64:0.3:0.2:1.0`
+//!   (`HeadSpec::decode_chunk`), same orderings;
 //! - `softargmax/exact` and `softargmax/fast`: full-grid `softargmax:1.0` on one random
 //!   translation heatmap with `libm::expf` and `math::exp_fast`;
 //! - `confidence/exact` and `confidence/fast`: `Decoder::confidence` of `topk:10:1.0` (and its
@@ -92,6 +95,47 @@ fn bench_actions(c: &mut Criterion) {
     }
 }
 
+/// The mode-seeking and chain decoders on the same chunks, beside `topk:64:1.0`, which selects
+/// as many bins: `multimodal_chunk8/DECODER-CASE`.
+fn bench_multimodal(c: &mut Criterion) {
+    let spec = spec();
+    let mut scratch: TopK = TopK::new();
+    let cases: Vec<Case> = Ordering::ALL.iter().map(|&o| Case::new(o)).collect();
+    let mut out = [actionmap_core::Action::default(); CHUNK];
+    let mut g = c.benchmark_group("multimodal_chunk8");
+    for (name, d) in [
+        ("topk64", "topk:64:1.0"),
+        ("mode", "mode:64:0.3:1.0"),
+        ("chain", "chain:64:0.3:0.2:1.0"),
+    ] {
+        let d = decoder(d);
+        for (case, ordering) in cases.iter().zip(Ordering::ALL) {
+            let chunk = actionmap_core::ChunkLogits::new(&spec, &case.trans, &case.rot, &case.grip)
+                .unwrap_or_else(|e| {
+                    eprintln!("benchmark chunk: {e}");
+                    std::process::exit(2)
+                });
+            if let Err(e) = spec.decode_chunk(&d, &chunk, None, &mut scratch, &mut out) {
+                eprintln!("decoding the benchmark logits with {d} failed: {e}");
+                std::process::exit(2);
+            }
+            g.bench_function(format!("{name}-{}", ordering.name()), |b| {
+                b.iter(|| {
+                    spec.decode_chunk(
+                        black_box(&d),
+                        black_box(&chunk),
+                        None,
+                        black_box(&mut scratch),
+                        &mut out,
+                    )
+                    .map(|a| a.len())
+                })
+            });
+        }
+    }
+    g.finish();
+}
+
 fn bench_fast_exp(c: &mut Criterion) {
     let spec = spec();
     let mut scratch: TopK = TopK::new();
@@ -134,6 +178,6 @@ criterion_group! {
         .warm_up_time(Duration::from_secs(1))
         .measurement_time(Duration::from_secs(2))
         .sample_size(60);
-    targets = bench_actions, bench_fast_exp, bench_confidence
+    targets = bench_actions, bench_multimodal, bench_fast_exp, bench_confidence
 }
 criterion_main!(benches);
