@@ -251,7 +251,7 @@ fn adjacent(grid: &Grid3, a: u32, b: u32) -> bool {
 
 /// The distance from a bin's center to its farthest neighbour's: one step on every axis.
 pub fn neighbour_reach(grid: &Grid3) -> f32 {
-    distance2(grid, [0.0; 3], grid.axes().map(|a| a.step())).sqrt()
+    crate::math::sqrt(distance2(grid, [0.0; 3], grid.axes().map(|a| a.step())))
 }
 
 /// Squared distance between two points of `grid`, wrapped on periodic axes (`inf` when it

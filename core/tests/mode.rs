@@ -172,7 +172,7 @@ fn periodic_modes_wrap_and_average_circularly() {
     let seam = modes.as_slice()[0];
     assert_eq!((seam.peak, seam.bins), (0, 2));
     let x = seam.point[0];
-    assert!(x < -0.99 || x > 0.99, "{x}");
+    assert!(!(-0.99..=0.99).contains(&x), "{x}");
     assert!(distance2(&g, [-1.0, 0.0, 0.0], [1.0, 0.0, 0.0]) < 1e-10);
 }
 
