@@ -64,13 +64,16 @@ fn logits(spec: &HeadSpec, features: &[f32]) -> [Vec<f32>; 3] {
     out
 }
 
-/// What the core decodes for `features` after a previous chunk `prev` (its actions and, for
-/// an ensemble, its decoded logits) of which `offset` steps ran; also returns the logits kept.
+/// A previous chunk: its actions, its decoded logits, and how many of its steps ran.
+type Prev<'a> = Option<(&'a [f32], &'a [Vec<f32>; 3], usize)>;
+
+/// What the core decodes for `features` after a previous chunk `prev` (the ensemble multiplies
+/// by its logits); also returns the logits kept.
 fn core_chunk(
     spec: &HeadSpec,
     d: &Decoder,
     features: &[f32],
-    prev: Option<(&[f32], &[Vec<f32>; 3], usize)>,
+    prev: Prev<'_>,
 ) -> (Vec<f32>, [Vec<f32>; 3]) {
     let mut z = logits(spec, features);
     let (t, dim) = (spec.chunk(), spec.layout.dim());

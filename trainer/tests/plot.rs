@@ -5,10 +5,12 @@ mod common;
 use std::path::Path;
 
 use actionmap_core::spec::HeadKind;
-use actionmap_core::{ActionLayout, Axis, Grid3, HeadSpec};
+use actionmap_core::{ActionLayout, Axis, Decoder, Grid3, HeadSpec, SlotLogits};
 use actionmap_host::canvas::CanvasError;
 use actionmap_trainer::model::Model;
-use actionmap_trainer::plot::{heatmaps, heatmaps_size, loss_curve, PlotError, LOSS_CURVE_SIZE};
+use actionmap_trainer::plot::{
+    heatmaps, heatmaps_size, loss_curve, ModeMarks, PlotError, LOSS_CURVE_SIZE,
+};
 use actionmap_trainer::CurvePoint;
 
 /// Decodes a PNG fully; returns (width, height, RGB pixels).
@@ -165,7 +167,7 @@ fn heatmaps_with_rotation() {
     let r = bump(&s.rot_grid.unwrap(), [-0.5, 0.3, 0.0]);
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("slot0.png");
-    heatmaps(&m, &t, &r, &truth, &decoded, &path).unwrap();
+    heatmaps(&m, &t, &r, &truth, &decoded, None, &path).unwrap();
     let (w, h, rgb) = decode(&path);
     assert_eq!((w, h), heatmaps_size(&s));
     assert_eq!(heatmaps_size(&s), (818, 564));
@@ -190,6 +192,7 @@ fn heatmaps_without_rotation() {
         &[0.0],
         &[5.0, -5.0, 0.5, -1.0],
         &[0.3, 0.2, 0.1, 1.0],
+        None,
         &path,
     )
     .unwrap();
@@ -209,7 +212,7 @@ fn heatmaps_errors_are_typed() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("x.png");
 
-    let err = heatmaps(&m, &t[1..], &r, &a, &a, &path).unwrap_err();
+    let err = heatmaps(&m, &t[1..], &r, &a, &a, None, &path).unwrap_err();
     assert!(matches!(err, PlotError::Length { .. }), "{err}");
     assert_eq!(
         err.to_string(),
@@ -219,12 +222,12 @@ fn heatmaps_errors_are_typed() {
             nt - 1
         )
     );
-    let err = heatmaps(&m, &t, &r[..3], &a, &a, &path).unwrap_err();
+    let err = heatmaps(&m, &t, &r[..3], &a, &a, None, &path).unwrap_err();
     assert!(
         err.to_string().contains("rotation logits has 3 values"),
         "{err}"
     );
-    let err = heatmaps(&m, &t, &r, &a[..4], &a, &path).unwrap_err();
+    let err = heatmaps(&m, &t, &r, &a[..4], &a, None, &path).unwrap_err();
     assert!(
         err.to_string()
             .contains("ground-truth action has 4 values, expected 7"),
@@ -233,7 +236,7 @@ fn heatmaps_errors_are_typed() {
 
     let mut bad = t.clone();
     bad[3] = f32::NAN;
-    let err = heatmaps(&m, &bad, &r, &a, &a, &path).unwrap_err();
+    let err = heatmaps(&m, &bad, &r, &a, &a, None, &path).unwrap_err();
     assert!(
         matches!(err, PlotError::NonFinite { index: 3, .. }),
         "{err}"
@@ -247,7 +250,7 @@ fn heatmaps_errors_are_typed() {
     );
     let mut inf = a;
     inf[1] = f32::INFINITY;
-    let err = heatmaps(&m, &t, &r, &a, &inf, &path).unwrap_err();
+    let err = heatmaps(&m, &t, &r, &a, &inf, None, &path).unwrap_err();
     assert!(
         err.to_string()
             .contains("decoded action has a non-finite value inf at index 1"),
@@ -255,14 +258,14 @@ fn heatmaps_errors_are_typed() {
     );
 
     let reg = Model::init(spec(HeadKind::Regression, ActionLayout::XYZ_RPY_G), 0).unwrap();
-    let err = heatmaps(&reg, &t, &r, &a, &a, &path).unwrap_err();
+    let err = heatmaps(&reg, &t, &r, &a, &a, None, &path).unwrap_err();
     assert!(matches!(err, PlotError::Head { .. }), "{err}");
     assert!(!path.exists());
 
     let blocker = dir.path().join("file");
     std::fs::write(&blocker, b"x").unwrap();
     let bad_path = blocker.join("x.png");
-    let err = heatmaps(&m, &t, &r, &a, &a, &bad_path).unwrap_err();
+    let err = heatmaps(&m, &t, &r, &a, &a, None, &bad_path).unwrap_err();
     assert!(
         matches!(err, PlotError::Canvas(CanvasError::Io { .. })),
         "{err}"
@@ -287,7 +290,7 @@ fn heatmap_panels_are_max_projections_with_y_up() {
     let center = [0.1, -0.25, 1.0, 1.0];
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("p.png");
-    heatmaps(&m, &t, &[], &center, &center, &path).unwrap();
+    heatmaps(&m, &t, &[], &center, &center, None, &path).unwrap();
     let (w, _, rgb) = decode(&path);
     let px = |x: u32, y: u32| {
         let i = ((y * w + x) * 3) as usize;
@@ -309,4 +312,55 @@ fn heatmap_panels_are_max_projections_with_y_up() {
     assert_eq!(cell(1, 3, 0), cold);
     assert_eq!(cell(2, 0, 1), hot, "y-z panel at (y 0, z 1)");
     assert_eq!(cell(2, 3, 1), cold);
+}
+
+#[test]
+fn heatmaps_mark_the_kept_and_the_discarded_modes() {
+    let s = spec(HeadKind::Heatmap, ActionLayout::XYZ_G);
+    let m = Model::init(s.clone(), 0).unwrap();
+    // Two bumps, the one at +0.5 in x stronger.
+    let (a, b) = (
+        bump(&s.trans_grid, [0.5, 0.0, 0.0]),
+        bump(&s.trans_grid, [-0.5, 0.0, 0.0]),
+    );
+    let t: Vec<f32> = a.iter().zip(&b).map(|(x, y)| x.max(y - 1.0)).collect();
+    let d: Decoder = "mode:64:0.3:1.0".parse().unwrap();
+    let slot = SlotLogits {
+        trans: &t,
+        rot: &[],
+        grip: &[0.0],
+    };
+    let mut top = Box::new(actionmap_core::TopK::<1024, 4096>::new());
+    let decoded = s.decode_action(&d, slot, &mut top).unwrap();
+    let marks = ModeMarks::of(&s, &d, slot, decoded.as_slice()).unwrap();
+    let modes = marks.modes.trans.as_slice();
+    assert!(modes.len() >= 2, "{modes:?}");
+    assert_eq!(
+        marks.trans, 0,
+        "the decoded action is the strongest mode's point"
+    );
+    assert!(
+        modes[0].point[0] > 0.3 && modes[1].point[0] < -0.3,
+        "{modes:?}"
+    );
+    // The top-k decoder's average lies between them: the nearer mode is marked as kept.
+    let avg = s
+        .decode_action(&Decoder::default(), slot, &mut top)
+        .unwrap();
+    assert!(ModeMarks::of(&s, &Decoder::default(), slot, avg.as_slice()).is_ok());
+
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("modes.png");
+    let truth = [0.5, 0.0, 0.0, -1.0];
+    heatmaps(&m, &t, &[], &truth, decoded.as_slice(), Some(&marks), &path).unwrap();
+    let (_, _, rgb) = decode(&path);
+    let has = |c: [u8; 3]| rgb.chunks_exact(3).any(|p| p == c);
+    assert!(has([40, 220, 90]), "the kept mode's green diamond");
+    assert!(has([255, 170, 0]), "a discarded mode's orange outline");
+    let (_, _, plain) = {
+        let p = dir.path().join("plain.png");
+        heatmaps(&m, &t, &[], &truth, decoded.as_slice(), None, &p).unwrap();
+        decode(&p)
+    };
+    assert!(!plain.chunks_exact(3).any(|p| p == [40, 220, 90]));
 }
