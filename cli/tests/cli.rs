@@ -202,27 +202,9 @@ fn fit_inspect_eval_predict() {
         "viz", &head, &feats, "-o", &png, "--sample", "29", "--slot", "2",
     ]);
     assert!(std::fs::metadata(&png).unwrap().len() > 0);
-    ok(&[
-        "viz",
-        &head,
-        &feats,
-        "-o",
-        &png,
-        "--decoder",
-        "chain:16:0.3:0.2:1.0",
-    ]);
-    fails(
-        &[
-            "viz",
-            &head,
-            &feats,
-            "-o",
-            &png,
-            "--decoder",
-            "chain:16:0.3",
-        ],
-        &["decoder spec must be"],
-    );
+    let viz_with = |decoder: &'static str| ["viz", &head, &feats, "-o", &png, "--decoder", decoder];
+    ok(&viz_with("chain:16:0.3:0.2:1.0"));
+    fails(&viz_with("chain:16:0.3"), &["decoder spec must be"]);
     fails(
         &["viz", &head, &feats, "-o", &png, "--sample", "30"],
         &["sample 30 / slot 0 out of range"],

@@ -121,26 +121,36 @@ fn obs(spec: &HeadSpec, seed: f32, extra: Vec<(&str, Value)>) -> Vec<u8> {
     encode(&Value::Map(m))
 }
 
-/// Seeds whose second chunk decodes differently with and without the first as anchor, so the
-/// tests below can tell carrying from not.
-fn telling_seeds(spec: &HeadSpec, d: &Decoder, offset: usize) -> (f32, f32) {
+/// Seeds whose second chunk `d` decodes after the first differently from `other` (`d` itself
+/// when `None`) without the first, or (`Some`) after it too, so the tests below can tell
+/// carrying, or ensembling, from not.
+fn telling_seeds(
+    spec: &HeadSpec,
+    d: &Decoder,
+    offset: usize,
+    other: Option<&Decoder>,
+) -> (f32, f32) {
     for i in 0..200 {
         let (a, b) = (i as f32 * 0.73, i as f32 * 1.37 + 0.2);
         let (first, z) = core_chunk(spec, d, &features(spec, a), None);
-        let carried = core_chunk(spec, d, &features(spec, b), Some((&first, &z, offset))).0;
-        let alone = core_chunk(spec, d, &features(spec, b), None).0;
-        if max_diff(&carried, &alone) > 1e-3 {
+        let prev = Some((&first[..], &z, offset));
+        let mine = core_chunk(spec, d, &features(spec, b), prev).0;
+        let theirs = match other {
+            None => core_chunk(spec, d, &features(spec, b), None).0,
+            Some(o) => core_chunk(spec, o, &features(spec, b), prev).0,
+        };
+        if max_diff(&mine, &theirs) > 1e-3 {
             return (a, b);
         }
     }
-    panic!("no pair of observations where the carry matters");
+    panic!("no pair of observations where {d} differs");
 }
 
 #[tokio::test]
 async fn replan_carries_the_executed_step_and_reset_forgets_it() {
     let s = spec(HeadKind::Heatmap, false);
     let d: Decoder = CARRY.parse().unwrap();
-    let (a, b) = telling_seeds(&s, &d, 1);
+    let (a, b) = telling_seeds(&s, &d, 1, None);
     let srv = start(loud_policy(&s, d), config(Some(1))).await;
     let (mut ws, meta) = connect(srv.addr).await;
     let session = get(&meta, "session");
@@ -171,7 +181,7 @@ async fn replan_carries_the_executed_step_and_reset_forgets_it() {
 async fn the_step_key_gives_the_offset_and_a_step_back_starts_over() {
     let s = spec(HeadKind::Heatmap, false);
     let d: Decoder = CARRY.parse().unwrap();
-    let (a, b) = telling_seeds(&s, &d, 2);
+    let (a, b) = telling_seeds(&s, &d, 2, None);
     let srv = start(loud_policy(&s, d), config(None)).await;
     let (mut ws, meta) = connect(srv.addr).await;
     assert_eq!(get(get(&meta, "session"), "replan"), &Value::Nil);
@@ -206,15 +216,7 @@ async fn the_ensemble_multiplies_the_overlapping_steps() {
     let (mut ws, _) = connect(srv.addr).await;
     // Observations where the product changes the second chunk (beyond the carry alone).
     let carry: Decoder = ENSEMBLE.replace("ensemble", "carry").parse().unwrap();
-    let (a, b) = (0..200)
-        .map(|i| (i as f32 * 0.37, i as f32 * 0.91 + 0.5))
-        .find(|&(a, b)| {
-            let (first, z) = core_chunk(&s, &d, &features(&s, a), None);
-            let prev = Some((&first[..], &z, 1));
-            let both = core_chunk(&s, &d, &features(&s, b), prev).0;
-            max_diff(&both, &core_chunk(&s, &carry, &features(&s, b), prev).0) > 1e-3
-        })
-        .expect("no pair of observations where the ensemble matters");
+    let (a, b) = telling_seeds(&s, &d, 1, Some(&carry));
     let c = b + 3.1;
     let first = actions_of(&reply_of(&mut ws, obs(&s, a, vec![])).await);
     let (want, z1) = core_chunk(&s, &d, &features(&s, a), None);

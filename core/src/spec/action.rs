@@ -215,19 +215,8 @@ impl HeadSpec {
         slot: SlotLogits<'_>,
         scratch: &mut TopK<K, M>,
     ) -> Result<Action> {
-        let SlotLogits { trans, rot, grip } = slot;
-        let t = decoder
-            .decode(&self.trans_grid, trans, scratch)
-            .map_err(|e| relabel(e, What::Translation))?;
-        let r = match &self.rot_grid {
-            Some(g) if self.layout.rot().is_some() => Some(
-                decoder
-                    .decode(g, rot, scratch)
-                    .map_err(|e| relabel(e, What::Rotation))?,
-            ),
-            _ => None,
-        };
-        let gripper = self.read_gripper(grip)?;
+        let (t, r) = self.branches(slot, |g, z| decoder.decode(g, z, scratch))?;
+        let gripper = self.read_gripper(slot.grip)?;
         Ok(self.assemble(t, r, gripper))
     }
 
@@ -238,17 +227,7 @@ impl HeadSpec {
         slot: SlotLogits<'_>,
         scratch: &mut TopK<K, M>,
     ) -> Result<SlotModes> {
-        let trans = params
-            .modes(&self.trans_grid, slot.trans, scratch)
-            .map_err(|e| relabel(e, What::Translation))?;
-        let rot = match &self.rot_grid {
-            Some(g) if self.layout.rot().is_some() => Some(
-                params
-                    .modes(g, slot.rot, scratch)
-                    .map_err(|e| relabel(e, What::Rotation))?,
-            ),
-            _ => None,
-        };
+        let (trans, rot) = self.branches(slot, |g, z| params.modes(g, z, scratch))?;
         let gripper = self.read_gripper(slot.grip)?;
         Ok(SlotModes {
             trans,
@@ -342,6 +321,21 @@ impl HeadSpec {
         })
     }
 
+    /// `f` on the translation heatmap and, when the head has rotation, on the rotation one;
+    /// their errors name the branch.
+    fn branches<T>(
+        &self,
+        slot: SlotLogits<'_>,
+        mut f: impl FnMut(&Grid3, &[f32]) -> Result<T>,
+    ) -> Result<(T, Option<T>)> {
+        let t = f(&self.trans_grid, slot.trans).map_err(|e| relabel(e, What::Translation))?;
+        let r = match (&self.rot_grid, self.layout.rot()) {
+            (Some(g), Some(_)) => Some(f(g, slot.rot).map_err(|e| relabel(e, What::Rotation))?),
+            _ => None,
+        };
+        Ok((t, r))
+    }
+
     /// The gripper readout of a slot, when the head has a gripper.
     fn read_gripper(&self, grip: &[f32]) -> Result<Option<Gripper>> {
         if self.layout.grip().is_none() {
@@ -391,17 +385,7 @@ impl HeadSpec {
         slot: SlotLogits<'_>,
         scratch: &mut TopK<K, M>,
     ) -> Result<SlotConfidence> {
-        let trans = decoder
-            .confidence(&self.trans_grid, slot.trans, scratch)
-            .map_err(|e| relabel(e, What::Translation))?;
-        let rot = match &self.rot_grid {
-            Some(g) => Some(
-                decoder
-                    .confidence(g, slot.rot, scratch)
-                    .map_err(|e| relabel(e, What::Rotation))?,
-            ),
-            None => None,
-        };
+        let (trans, rot) = self.branches(slot, |g, z| decoder.confidence(g, z, scratch))?;
         Ok(SlotConfidence { trans, rot })
     }
 }
