@@ -244,7 +244,9 @@ def mt10_section(mt: dict[str, Any]) -> list[str]:
              f"demonstrations), heatmap heads of seeds {[s for s, _ in by['topk:10:1.0']]}, "
              f"the MT10 protocol ({rec['eval_episodes']} evaluation layouts per task, "
              f"{rec['execute']} actions per query, `trainer serve --replan {rec['execute']}`); "
-             "the decoders' parameters are those the multimodal suite chose. One evaluation's "
+             "the decoders' parameters are those the multimodal suite chose"
+             + (f"; the heads are those `experiment.py` trained in `{mt['heads_from']}`"
+                if mt.get("heads_from") else "") + ". One evaluation's "
              f"binomial s.e. is about {se:.3f}.", "",
              "| decoder | MT10 success (mean ± std over seeds) | Δ vs topk (paired) | "
              "within one s.e. |", "|---|---:|---:|---|"]

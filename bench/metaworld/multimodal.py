@@ -326,12 +326,39 @@ def run_suite(suite: Suite, cfg: experiment.Config, work: Path, trainer: Path, w
             "load": os.getloadavg()}
 
 
+class Trained(experiment.Experiment):
+    """The heads an `experiment.py` run already trained in `source` (its demonstrations and
+    training records), evaluated from this work folder: nothing is retrained."""
+
+    def __init__(self, cfg: experiment.Config, work: Path, trainer: Path, workers: int,
+                 source: Path) -> None:
+        super().__init__(cfg, work, trainer, workers)
+        self.source, self.demos = source.resolve(), source.resolve() / "demos.safetensors"
+
+    def collect(self) -> dict[str, Any]:
+        return json.loads((self.source / "collect.json").read_text())
+
+    def train(self, head: str, fraction: float, seed: int) -> dict[str, Any]:
+        name = f"{head}-f{fraction:g}-s{seed}"
+        path = self.source / "heads" / f"{name}.amap"
+        record = path.with_suffix(".json")
+        if not record.is_file() or not path.is_file():
+            raise SystemExit(f"{record}: {self.source} has no trained {name} (yet)")
+        rec = json.loads(record.read_text())
+        rec.update(name=name, head=head, fraction=fraction, seed=seed, path=str(path))
+        return rec
+
+
 def run_mt10(suite: Suite, cfg: experiment.Config, chosen: dict[str, Any], work: Path,
-             trainer: Path, workers: int) -> dict[str, Any]:
-    """The MT10 heatmap heads of `experiment.py`'s recipe with `topk:10:1.0` and the new
-    decoders (the parameters the multimodal suite chose), under the MT10 protocol."""
+             trainer: Path, workers: int, heads_from: Path | None) -> dict[str, Any]:
+    """The MT10 heatmap heads of `experiment.py`'s recipe (trained here, or taken from the
+    `experiment.py` work folder `heads_from`) with `topk:10:1.0` and the new decoders (the
+    parameters the multimodal suite chose), under the MT10 protocol."""
     t0 = time.perf_counter()
-    exp = experiment.Experiment(cfg, work, trainer, workers)
+    if heads_from is None:
+        exp = experiment.Experiment(cfg, work, trainer, workers)
+    else:
+        exp = Trained(cfg, work, trainer, workers, heads_from)
     exp.collect()
     run = Runner(exp, list(cfg.tasks), {"eval": cfg.eval_episodes})
     k, r, s = suite.k, chosen["radius"], chosen["smooth"]
@@ -342,7 +369,8 @@ def run_mt10(suite: Suite, cfg: experiment.Config, chosen: dict[str, Any], work:
                               [(h["name"], f"head:{h['path']}", d)
                                for h in heads for d in decoders]))
     return {"recipe": dataclasses.asdict(cfg), "heads": heads, "evals": evals,
-            "decoders": decoders, "total_seconds": time.perf_counter() - t0,
+            "decoders": decoders, "heads_from": str(heads_from) if heads_from else None,
+            "total_seconds": time.perf_counter() - t0,
             "machine": experiment.machine(), "load": os.getloadavg()}
 
 
@@ -352,6 +380,9 @@ def main() -> None:
                    help="suite: run, then mt10 (what run.sh --suite multimodal does)")
     p.add_argument("--quick", action="store_true", help="a tiny suite (CI smoke)")
     p.add_argument("--no-mt10", action="store_true", help="suite: skip the MT10 rows")
+    p.add_argument("--mt10-heads", type=Path, help="mt10: evaluate the heads an experiment.py "
+                   "run trained in this work folder (e.g. target/metaworld/full/onehot) "
+                   "instead of training them")
     p.add_argument("--work", type=Path, help="work folder (default target/metaworld/multimodal"
                                              "[-quick])")
     p.add_argument("--out", type=Path, help="MULTIMODAL.md and figures (default: this folder; "
@@ -395,7 +426,7 @@ def main() -> None:
                              "decoders' parameters the MT10 rows use)")
         chosen = json.loads(results.read_text())["chosen"]
         cfg = recipe(base, fractions=[1.0], seeds=suite.mt10_seeds)
-        mt = run_mt10(suite, cfg, chosen, work / "mt10", a.trainer, a.workers)
+        mt = run_mt10(suite, cfg, chosen, work / "mt10", a.trainer, a.workers, a.mt10_heads)
         (work / "mt10.json").write_text(json.dumps(mt))
         mm_report.write(work, out)
     print(f"wrote {out / 'MULTIMODAL.md'} in {(time.perf_counter() - t0) / 60:.1f} min",
