@@ -120,12 +120,7 @@ fn sigkill_at_random_points_then_resume_gives_the_uninterrupted_weights() {
     let dir = tempfile::tempdir().unwrap();
     let data = data(dir.path());
     let reference = dir.path().join("straight.amap");
-    let out = fit(&data, &reference, STEPS, &[]).output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    succeeds(fit(&data, &reference, STEPS, &[]));
 
     let head = dir.path().join("killed.amap");
     let ckpt = checkpoint::path_for(&head);
@@ -151,12 +146,7 @@ fn sigkill_at_random_points_then_resume_gives_the_uninterrupted_weights() {
         kills >= 3,
         "only {kills} kills landed before the fit finished"
     );
-    let out = fit(&data, &head, STEPS, &["--resume"]).output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    succeeds(fit(&data, &head, STEPS, &["--resume"]));
     assert_eq!(
         std::fs::read(&head).unwrap(),
         std::fs::read(&reference).unwrap(),
@@ -197,19 +187,9 @@ fn sigint_and_sigterm_write_a_checkpoint_and_exit_with_128_plus_the_signal() {
 
         // Resumed to a nearby end, it matches a run that went there at once.
         let end = step + 5;
-        let out = fit(&data, &head, end, &["--resume"]).output().unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        succeeds(fit(&data, &head, end, &["--resume"]));
         let straight = dir.path().join(format!("{name}-straight.amap"));
-        let out = fit(&data, &straight, end, &[]).output().unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        succeeds(fit(&data, &straight, end, &[]));
         assert_eq!(
             std::fs::read(&head).unwrap(),
             std::fs::read(&straight).unwrap(),

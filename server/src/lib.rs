@@ -9,9 +9,11 @@
 //! port. The features come from one observation key, `[H]` for a per-observation head and
 //! `[T, H]` for a per-slot one, float32, float64 or float16.
 //!
-//! Modules: [`scan`] (a streaming msgpack reader), [`protocol`] (the msgpack-numpy codec), [`message`] (observation, reply, metadata),
-//! [`policy`] (head and decoder to actions, all math in `actionmap-core`), [`server`]
-//! (connections), [`limits`] (connection cap, timeouts), [`auth`] (the optional API key),
+//! Modules: [`scan`] (a streaming msgpack reader), [`protocol`] (the msgpack-numpy codec),
+//! [`message`] (observation, reply, metadata), [`policy`] (head and decoder to actions, all math
+//! in `actionmap-core`), [`session`] (a connection's episode, for decoders that carry across
+//! chunks), [`server`] (connections), [`limits`] (connection cap, timeouts), [`auth`] (the
+//! optional API key),
 //! [`error`]. The `trainer serve` command is [`serve`] behind a CLI.
 //!
 //! ```
@@ -38,9 +40,11 @@ pub mod policy;
 pub mod protocol;
 pub mod scan;
 pub mod server;
+pub mod session;
 
 pub use auth::ApiKey;
 pub use error::{RequestError, ServeError};
 pub use limits::Limits;
-pub use policy::{Inference, Policy};
+pub use policy::{Carried, Inference, Policy};
 pub use server::{serve, Config, Server};
+pub use session::{Session, SessionConfig};

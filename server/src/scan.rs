@@ -17,7 +17,7 @@ pub enum Head<'a> {
     /// nil.
     Nil,
     /// true or false.
-    Bool,
+    Bool(bool),
     /// An integer: its value if it is not negative, `None` if it is.
     Int(Option<u64>),
     /// A float32 or float64.
@@ -39,7 +39,7 @@ impl<'a> Head<'a> {
     pub fn kind(&self) -> &'static str {
         match self {
             Head::Nil => "nil",
-            Head::Bool => "a boolean",
+            Head::Bool(_) => "a boolean",
             Head::Int(_) => "an integer",
             Head::Float => "a float",
             Head::Str(_) => "a string",
@@ -131,7 +131,8 @@ impl<'a> Reader<'a> {
             Marker::FixPos(v) => Head::Int(Some(u64::from(v))),
             Marker::FixNeg(_) => Head::Int(None),
             Marker::Null => Head::Nil,
-            Marker::True | Marker::False => Head::Bool,
+            Marker::True => Head::Bool(true),
+            Marker::False => Head::Bool(false),
             Marker::U8 => Head::Int(Some(self.uint(1)?)),
             Marker::U16 => Head::Int(Some(self.uint(2)?)),
             Marker::U32 => Head::Int(Some(self.uint(4)?)),

@@ -39,6 +39,7 @@ use crate::limits::{Limits, Slot, Slots};
 use crate::message::{self, Timing};
 use crate::policy::{Policy, Scratch};
 use crate::protocol;
+use crate::session::{self, Session, SessionConfig};
 
 /// Default `--max-message-bytes`: 16 MiB.
 pub const DEFAULT_MAX_MESSAGE_BYTES: usize = 16 << 20;
@@ -62,6 +63,8 @@ pub struct Config {
     pub limits: Limits,
     /// The key clients must present, if any.
     pub api_key: Option<ApiKey>,
+    /// How a connection's episode is followed (decoders that carry across chunks).
+    pub session: SessionConfig,
 }
 
 impl Default for Config {
@@ -71,6 +74,7 @@ impl Default for Config {
             max_message_bytes: DEFAULT_MAX_MESSAGE_BYTES,
             limits: Limits::default(),
             api_key: None,
+            session: SessionConfig::default(),
         }
     }
 }
@@ -102,7 +106,12 @@ impl Server {
         config: Config,
     ) -> io::Result<Server> {
         let listener = TcpListener::bind(addr).await?;
-        let metadata = Bytes::from(protocol::encode(&message::metadata(&policy, &config)));
+        let mut metadata = message::metadata(&policy, &config);
+        if let rmpv::Value::Map(entries) = &mut metadata {
+            let entry = session::metadata(&config.session, policy.decoder());
+            entries.push((rmpv::Value::from("session"), entry));
+        }
+        let metadata = Bytes::from(protocol::encode(&metadata));
         let max = config.limits.max_connections;
         let shared = Arc::new(Shared {
             policy,
@@ -317,6 +326,7 @@ async fn session(websocket: HyperWebsocket, shared: Arc<Shared>, admission: Admi
     }
     // The inference buffers, made on the first observation: an idle connection costs little.
     let mut scratch: Option<Scratch> = None;
+    let mut episode = Session::new();
     let mut prev_total_ms = None;
     loop {
         let received = match tokio::time::timeout(idle, ws.next()).await {
@@ -372,14 +382,14 @@ async fn session(websocket: HyperWebsocket, shared: Arc<Shared>, admission: Admi
             let buffers = scratch.take();
             let work = tokio::task::spawn_blocking(move || {
                 let mut buffers = buffers.unwrap_or_else(|| job.policy.scratch());
-                let reply = respond(&job, &bytes, &mut buffers, prev_total_ms);
-                (buffers, reply)
+                let reply = respond(&job, &bytes, &mut buffers, &mut episode, prev_total_ms);
+                (buffers, episode, reply)
             });
             // A panic in inference ends this session only.
-            let Ok((back, reply)) = work.await else {
+            let Ok((back, kept, reply)) = work.await else {
                 return;
             };
-            scratch = Some(back);
+            (scratch, episode) = (Some(back), kept);
             reply
         };
         let answered = match reply {
@@ -409,11 +419,19 @@ fn respond(
     shared: &Shared,
     bytes: &[u8],
     scratch: &mut Scratch,
+    episode: &mut Session,
     prev_total_ms: Option<f64>,
 ) -> Result<Bytes, RequestError> {
     let features = message::features(bytes, &shared.config.obs_key, &shared.policy)?;
+    let marks = if shared.policy.carries() {
+        session::marks(bytes, &shared.config.session)?
+    } else {
+        session::Marks::default()
+    };
     let start = Instant::now();
-    let inference = shared.policy.infer(&features, scratch)?;
+    let prev = episode.before(marks, &shared.config.session);
+    let (inference, carried) = shared.policy.infer_after(&features, scratch, prev)?;
+    episode.after(carried);
     let timing = Timing {
         infer_ms: millis(start.elapsed()),
         prev_total_ms,
