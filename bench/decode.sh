@@ -1,20 +1,28 @@
 #!/usr/bin/env bash
 # The decode benchmark, end to end, in one command: `bash bench/decode.sh`.
 #
-# 1. generates the benchmark logits once, in Rust (core/examples/bench_logits.rs), as raw f32
-#    files under target/bench-logits/, with the crate's own decoded actions and the fast-exp
+# 1. generates the benchmark logits once, in Rust (infer/examples/bench_logits.rs), as raw f32
+#    files under target/bench-logits/, with the core's own decoded actions and the fast-exp
 #    decoding error;
-# 2. runs the Criterion benchmark core/benches/decode.rs (same generator) pinned to one core;
+# 2. runs the Criterion benchmark infer/benches/decode.rs (same generator) pinned to one core:
+#    the host path (kernels dispatched for this CPU), the core's portable path, and the
+#    read-once floor (the chunk-maxima pass alone);
 # 3. times the numpy path (bench/decode_numpy.py, numpy pinned by bench/requirements.txt, in the
-#    venv target/bench-venv, created if missing) on those same logits, pinned to the same core
-#    with one BLAS/OpenMP thread;
+#    venv target/bench-venv) and the PyTorch path (bench/decode_torch.py, torch.topk; pinned by
+#    bench/requirements-torch.txt, in target/torch-venv, ~4.5 GB the first time) on those same
+#    logits, pinned to the same core with one BLAS/OpenMP/torch thread;
 # 4. prints a Markdown table of the medians (bench/decode_report.py) and exits non-zero if a
-#    target is missed: one 7-D action <= 10 us, adversarial orderings within 3x of random,
+#    target is missed: every ordering (noise included) <= 6 us per 7-D action and per slot of
+#    the 8-slot chunk, >= 15x the torch.topk path, adversarial orderings within 3x of random,
 #    numpy at least 10x slower on the random logits.
 #
+# About 3 minutes once built and installed (the first run builds in release and installs both
+# venvs).
+#
 # Environment: BENCH_CPU (core to pin to, default 1), BENCH_ARGS (extra Criterion arguments,
-# e.g. "--measurement-time 5"), PYTHON (interpreter for the venv, default python3.11),
-# BENCH_VENV (default target/bench-venv), NUMPY_BUDGET (seconds per numpy timing, default 0.6),
+# e.g. "--measurement-time 5"), PYTHON (interpreter for the venvs, default python3.11),
+# BENCH_VENV (default target/bench-venv), TORCH_VENV (default target/torch-venv),
+# NUMPY_BUDGET (seconds per numpy and per torch timing, default 0.6),
 # RUSTFLAGS and CARGO_TARGET_DIR as usual; for a target-cpu=native run use its own target dir:
 #   CARGO_TARGET_DIR=target/native RUSTFLAGS="-C target-cpu=native" bash bench/decode.sh
 set -euo pipefail
@@ -39,9 +47,9 @@ fi
 export OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
 
 echo "== building (release) and generating the logits" >&2
-cargo build --release --quiet -p actionmap-core --example bench_logits
-cargo bench --quiet -p actionmap-core --bench decode --no-run
-${pin[@]+"${pin[@]}"} cargo run --release --quiet -p actionmap-core --example bench_logits -- "$logits" >&2
+cargo build --release --quiet -p actionmap-infer --example bench_logits
+cargo bench --quiet -p actionmap-infer --bench decode --no-run
+${pin[@]+"${pin[@]}"} cargo run --release --quiet -p actionmap-infer --example bench_logits -- "$logits" >&2
 
 python="${PYTHON:-python3.11}"
 if [ ! -x "$venv/bin/python" ]; then
@@ -50,18 +58,30 @@ if [ ! -x "$venv/bin/python" ]; then
 fi
 # A no-op (and offline) once the pinned numpy is there.
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r bench/requirements.txt
+# shellcheck source=bench/torch_env.sh
+source bench/torch_env.sh
+torch_setup
 
-echo "== criterion (pinned: ${pin[*]:-no})" >&2
-rm -rf "$CRITERION_HOME/decode_action" "$CRITERION_HOME/decode_chunk8" "$CRITERION_HOME/softargmax"
+load_start="$(cut -d' ' -f1-3 /proc/loadavg)"
+echo "== criterion (pinned: ${pin[*]:-no}; load average $load_start)" >&2
+for g in decode_action decode_chunk8 portable_action portable_chunk8 read_once decode_confidence \
+    softargmax confidence; do
+    rm -rf "${CRITERION_HOME:?}/$g"
+done
 # shellcheck disable=SC2086 # BENCH_ARGS is a list of words on purpose
-${pin[@]+"${pin[@]}"} cargo bench --quiet -p actionmap-core --bench decode -- ${BENCH_ARGS:-} >&2
+${pin[@]+"${pin[@]}"} cargo bench --quiet -p actionmap-infer --bench decode -- ${BENCH_ARGS:-} >&2
 
 echo "== numpy (pinned: ${pin[*]:-no})" >&2
 ${pin[@]+"${pin[@]}"} "$venv/bin/python" bench/decode_numpy.py "$logits" \
     --out "$logits/numpy.json" --budget "${NUMPY_BUDGET:-0.6}" >&2
 
+echo "== torch (pinned: ${pin[*]:-no})" >&2
+${pin[@]+"${pin[@]}"} "$torch_py" bench/decode_torch.py "$logits" \
+    --out "$logits/torch.json" --budget "${NUMPY_BUDGET:-0.6}" >&2
+
 # The table goes to stdout and to $logits/table.md; the exit status is the report's.
 "$venv/bin/python" bench/decode_report.py --criterion "$CRITERION_HOME" --logits "$logits" \
     --command "bash bench/decode.sh" --pinned "${pin[*]:-unpinned}" --rustflags "${RUSTFLAGS:-}" \
+    --load "$load_start at the start, $(cut -d' ' -f1-3 /proc/loadavg) at the end" \
     | tee "$logits/table.md"
 exit "${PIPESTATUS[0]}"

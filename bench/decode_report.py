@@ -1,10 +1,14 @@
 """Markdown table of the decode benchmark; exits 1 if a target is missed.
 
-Reads Criterion's ``GROUP/CASE/new/estimates.json`` medians and the ``numpy.json`` and
-``fast_exp.json`` that ``bench/decode.sh`` leaves in the logits directory. Targets: one 7-D
-action (random logits) <= 10 us median, every adversarial ordering within 3x of random (per
-action and per chunk), numpy >= 10x slower on the random logits (per action and per chunk;
-the other orderings are reported: ``argpartition`` is at its fastest on presorted input).
+Reads Criterion's ``GROUP/CASE/new/estimates.json`` medians and the ``numpy.json``,
+``torch.json`` and ``fast_exp.json`` that ``bench/decode.sh`` leaves in the logits directory.
+Targets (the host path: kernels dispatched for this CPU, default decoder ``topk:10:1.0``): one
+7-D action <= 6 us median and the 8-slot chunk <= 6 us per slot, for every ordering (``noise``
+included); at least 15x faster than the ``torch.topk`` path, per action and per chunk, for every
+ordering; every adversarial ordering within 3x of random; numpy >= 10x slower on the random
+logits (the other orderings are reported: ``argpartition`` is at its fastest on presorted input).
+Each row also says how far it is from the floor: the measured read-once pass (every logit
+loaded and compared once) and the ~2 us of reading the 276 KB of one action's logits from L2.
 """
 
 import argparse
@@ -13,10 +17,14 @@ import os
 import platform
 import sys
 
-CASES = ["random", "ascending", "descending", "equal"]
-ACTION_US = 10.0
+CASES = ["random", "ascending", "descending", "equal", "noise"]
+ACTION_US = 6.0
+SLOT_US = 6.0
+TORCH_X = 15.0
 ADVERSARIAL_X = 3.0
 NUMPY_X = 10.0
+# 276 KB (55,296 + 13,824 f32 logits) at the ~140 GB/s an L2 streams to one core.
+FLOOR_US = 2.0
 
 
 def median_us(criterion, group, case):
@@ -43,43 +51,64 @@ def main():
     ap.add_argument("--command", default="bash bench/decode.sh")
     ap.add_argument("--pinned", default="")
     ap.add_argument("--rustflags", default="")
+    ap.add_argument("--load", default="")
     args = ap.parse_args()
 
-    with open(os.path.join(args.logits, "numpy.json")) as f:
-        numpy = json.load(f)
-    with open(os.path.join(args.logits, "fast_exp.json")) as f:
-        fast = json.load(f)
+    def load(name):
+        with open(os.path.join(args.logits, name)) as f:
+            return json.load(f)
+
+    numpy, torch, fast = load("numpy.json"), load("torch.json"), load("fast_exp.json")
+    crit = args.criterion
 
     missed = []
     rows = []
-    for group, unit, key in [("decode_action", "one 7-D action", "action_us"),
-                             ("decode_chunk8", "8-slot chunk", "chunk8_us")]:
-        rust = {c: median_us(args.criterion, group, c) for c in CASES}
+    groups = [("decode_action", "portable_action", "action", "one 7-D action", "action_us", 1),
+              ("decode_chunk8", "portable_chunk8", "chunk8", "8-slot chunk", "chunk8_us", 8)]
+    for group, portable, floor_case, unit, key, slots in groups:
+        rust = {c: median_us(crit, group, c) for c in CASES}
+        floor = median_us(crit, "read_once", floor_case) / slots
         base = rust["random"]
         for c in CASES:
-            np_us = numpy["cases"][c][key]
+            per_slot = rust[c] / slots
+            port = median_us(crit, portable, c) / slots
+            np_us, t_us = numpy["cases"][c][key], torch["cases"][c][key]
             vs_random = rust[c] / base
-            vs_numpy = np_us / rust[c]
-            rows.append(f"| {unit}, {c} | {rust[c]:.2f} | {vs_random:.2f}x | {np_us:.1f} "
-                        f"| {vs_numpy:.0f}x |")
+            rows.append(
+                f"| {unit}, {c} | {rust[c]:.2f} | {per_slot:.2f} | {port:.2f} | {vs_random:.2f}x "
+                f"| {per_slot / floor:.1f}x | {per_slot / FLOOR_US:.1f}x | {np_us:.1f} "
+                f"| {np_us / rust[c]:.0f}x | {t_us:.1f} | {t_us / rust[c]:.1f}x |")
+            limit = ACTION_US if slots == 1 else SLOT_US
+            if per_slot > limit:
+                missed.append(f"{group}/{c}: {per_slot:.2f} us per slot (> {limit:g} us)")
+            if t_us / rust[c] < TORCH_X:
+                missed.append(f"{group}/{c}: only {t_us / rust[c]:.1f}x the torch.topk path "
+                              f"(< {TORCH_X:g}x)")
             if c != "random" and vs_random > ADVERSARIAL_X:
                 missed.append(f"{group}/{c} is {vs_random:.2f}x random (> {ADVERSARIAL_X}x)")
-            if c == "random" and vs_numpy < NUMPY_X:
-                missed.append(f"{group}/{c}: numpy only {vs_numpy:.1f}x slower (< {NUMPY_X}x)")
-        if group == "decode_action" and base > ACTION_US:
-            missed.append(f"one 7-D action takes {base:.2f} us (> {ACTION_US} us)")
+            if c == "random" and np_us / rust[c] < NUMPY_X:
+                missed.append(f"{group}/{c}: numpy only {np_us / rust[c]:.1f}x slower "
+                              f"(< {NUMPY_X}x)")
 
-    exact = median_us(args.criterion, "softargmax", "exact")
-    quick = median_us(args.criterion, "softargmax", "fast")
+    exact = median_us(crit, "softargmax", "exact")
+    quick = median_us(crit, "softargmax", "fast")
+    both = median_us(crit, "decode_confidence", "action")
+    floor_action = median_us(crit, "read_once", "action")
     sa, tk = fast["softargmax"], fast["topk"]
 
     flags = f"RUSTFLAGS=`{args.rustflags}`" if args.rustflags.strip() else "default RUSTFLAGS"
     print(f"`{args.command}` on {cpu_name()}, {args.pinned or 'unpinned'}, {flags}; "
-          f"numpy {numpy['numpy']} on Python {numpy['python']}; medians.")
+          f"numpy {numpy['numpy']} on Python {numpy['python']}; torch {torch['torch']} "
+          f"({torch['threads']} thread); medians; load average {args.load or 'not recorded'}.")
     print()
-    print("| case | Rust median (us) | vs random | numpy median (us) | numpy / Rust |")
-    print("| --- | ---: | ---: | ---: | ---: |")
+    print("| case | Rust (us) | per slot | portable per slot | vs random | vs read-once "
+          "| vs 2 us floor | numpy (us) | numpy / Rust | torch.topk (us) | torch / Rust |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     print("\n".join(rows))
+    print()
+    print(f"Read-once pass (every logit of one action loaded and compared once, the same "
+          f"kernels): {floor_action:.2f} us; one action and its confidence "
+          f"(`HeadSpec::decode_slot`, the server's per-slot work): {both:.2f} us.")
     print()
     print("| full-grid soft-argmax, 48x48x24, T = 1 | median (us) | speed-up | "
           "max abs error | mean abs error |")
@@ -90,16 +119,18 @@ def main():
     print()
     print(f"Errors in normalized units, against the exact decoder, over {fast['heatmaps']} random "
           f"heatmaps; `topk:10:1.0:fast` differs from `topk:10:1.0` by at most "
-          f"{tk['max_abs']:.1e}. numpy matches the crate to {numpy['max_abs_diff_vs_rust']:.1e} "
-          "(all-equal logits excepted: `argpartition` breaks ties arbitrarily).")
+          f"{tk['max_abs']:.1e}. numpy matches the crate to {numpy['max_abs_diff_vs_rust']:.1e}, "
+          f"torch to {torch['max_abs_diff_vs_rust']:.1e} (all-equal logits excepted: "
+          "`argpartition` and `topk` break ties their own way).")
     if missed:
         print()
         for m in missed:
             print(f"TARGET MISSED: {m}")
         sys.exit(1)
     print()
-    print(f"All targets met: one action <= {ACTION_US:g} us, adversarial <= {ADVERSARIAL_X:g}x "
-          f"random, numpy >= {NUMPY_X:g}x slower on the random logits.")
+    print(f"All targets met: every ordering <= {ACTION_US:g} us per action and per slot, "
+          f">= {TORCH_X:g}x torch.topk, adversarial <= {ADVERSARIAL_X:g}x random, numpy >= "
+          f"{NUMPY_X:g}x slower on the random logits.")
 
 
 if __name__ == "__main__":

@@ -22,8 +22,9 @@
 use crate::decode::{check_len, Decoder};
 use crate::error::{Error, Result, What};
 use crate::grid::Grid3;
+use crate::kernels::{self, Kernels, Portable};
 use crate::math::{self, Exp, Lanes};
-use crate::topk::{argmax, TopK};
+use crate::topk::{argmax, Cand, TopK};
 
 /// How sure a branch is of its decoded point, for a controller's safety monitor.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -35,9 +36,7 @@ pub struct Confidence {
     pub entropy: f32,
 }
 
-/// Bins a pass sums per block: exponentials formed first, then summed in eight lanes, so both
-/// loops vectorize (one running sum cannot: each add waits on the last).
-pub const BLOCK: usize = 256;
+pub use crate::kernels::BLOCK;
 
 /// The full-grid sums behind a [`Confidence`], accumulated a block of bins at a time.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -71,35 +70,53 @@ impl Decoder {
     pub fn confidence_pass(&self, grid: &Grid3, z: &[f32]) -> Result<ConfidencePass> {
         self.validate()?;
         check_len(grid, z)?;
-        let exp = match *self {
+        Ok(ConfidencePass::new(
+            *self,
+            math::max_finite(z, What::Logits)?,
+        ))
+    }
+
+    /// The exponential of this decoder's confidence: its own for a soft decoder, else the exact.
+    pub(crate) fn confidence_exp(&self) -> Exp {
+        match *self {
             Decoder::TopK { exp, .. } | Decoder::SoftArgmax { exp, .. } => exp,
             _ => Exp::Exact,
-        };
-        Ok(ConfidencePass {
-            decoder: *self,
-            exp,
-            max: math::max_finite(z, What::Logits)?,
-            acc: Lanes::default(),
-            acc_z: Lanes::default(),
-            done: 0,
-        })
+        }
     }
 }
 
 impl ConfidencePass {
+    /// A pass of `decoder` over logits whose maximum is `max` (checked finite by the caller).
+    pub(crate) fn new(decoder: Decoder, max: f32) -> ConfidencePass {
+        ConfidencePass {
+            decoder,
+            exp: decoder.confidence_exp(),
+            max,
+            acc: Lanes::default(),
+            acc_z: Lanes::default(),
+            done: 0,
+        }
+    }
+
     /// Sums at least `bins` more bins of `z`, in whole [`BLOCK`]s (at least one), so any split
     /// gives the same sums; returns whether every bin is summed. `z` must be the logits the
     /// pass started on.
     pub fn advance(&mut self, z: &[f32], bins: usize) -> bool {
+        self.advance_with(z, bins, &Portable)
+    }
+
+    /// [`ConfidencePass::advance`] with `kernels` summing the fast exponentials (the same sums).
+    pub fn advance_with(&mut self, z: &[f32], bins: usize, kernels: &impl Kernels) -> bool {
         let (start, m) = (self.done.min(z.len()), self.max);
         let blocks = bins.div_ceil(BLOCK).max(1);
         let end = start
             .saturating_add(blocks.saturating_mul(BLOCK))
             .min(z.len());
         let part = z.get(start..end).unwrap_or_default();
+        let (acc, acc_z) = (&mut self.acc, &mut self.acc_z);
         match self.exp {
-            Exp::Exact => self.sum(part, m, libm::expf),
-            Exp::Fast => self.sum(part, m, math::exp_fast),
+            Exp::Exact => kernels::exp_sums(part, m, libm::expf, acc, acc_z),
+            Exp::Fast => kernels.exp_fast_sums(part, m, acc, acc_z),
         }
         self.done = end;
         self.is_done(z)
@@ -108,23 +125,6 @@ impl ConfidencePass {
     /// Whether every bin of `z` is summed.
     pub fn is_done(&self, z: &[f32]) -> bool {
         self.done >= z.len()
-    }
-
-    fn sum(&mut self, part: &[f32], m: f32, exp: impl Fn(f32) -> f32) {
-        let mut buf = [0.0f32; BLOCK];
-        for c in part.chunks(BLOCK) {
-            let e = buf.get_mut(..c.len()).unwrap_or_default();
-            for (e, &x) in e.iter_mut().zip(c) {
-                *e = exp(x - m);
-            }
-            self.acc.add(e);
-            // A weight that underflowed adds nothing; skipping it keeps out 0 * -inf, the NaN
-            // of logits more than f32::MAX apart.
-            for (e, &x) in e.iter_mut().zip(c) {
-                *e = if *e > 0.0 { *e * (x - m) } else { 0.0 };
-            }
-            self.acc_z.add(e);
-        }
     }
 
     /// The [`Confidence`] from the sums and the bins the decoder uses (its top-k selection, the
@@ -136,37 +136,63 @@ impl ConfidencePass {
         z: &[f32],
         scratch: &mut TopK<K, M>,
     ) -> Result<Confidence> {
+        match self.decoder {
+            Decoder::TopK { k, .. } | Decoder::Mean { k } => {
+                check_len(grid, z)?;
+                self.check_done(z)?;
+                let sel = scratch.select(z, usize::from(k).min(z.len()))?;
+                Ok(self.finish_selected(z, sel))
+            }
+            _ => self.finish_peak(grid, z),
+        }
+    }
+
+    /// The [`Confidence`] of a top-k or mean decoder whose selection of `z` is `sel` (what its
+    /// decode selected), once every bin is summed.
+    pub(crate) fn finish_selected(&self, z: &[f32], sel: &[Cand]) -> Confidence {
+        let (exp, m, ln_acc) = (self.exp, self.max, libm::logf(self.acc.total()));
+        let peak_mass = sel.iter().map(|c| exp.exp(c.value - m - ln_acc)).sum();
+        self.confidence(z, ln_acc, peak_mass)
+    }
+
+    /// The [`Confidence`] of an argmax or soft-argmax decoder.
+    fn finish_peak(&self, grid: &Grid3, z: &[f32]) -> Result<Confidence> {
         check_len(grid, z)?;
-        if !self.is_done(z) {
-            return Err(Error::Length {
+        self.check_done(z)?;
+        let (exp, m, ln_acc) = (self.exp, self.max, libm::logf(self.acc.total()));
+        let p = |x: f32| exp.exp(x - m - ln_acc);
+        let peak_mass = match self.decoder {
+            Decoder::SoftArgmax { .. } => neighbourhood_mass(grid, z, argmax(z)?, p),
+            _ => p(m),
+        };
+        Ok(self.confidence(z, ln_acc, peak_mass))
+    }
+
+    /// An error until [`ConfidencePass::advance`] has covered every bin.
+    fn check_done(&self, z: &[f32]) -> Result<()> {
+        if self.is_done(z) {
+            Ok(())
+        } else {
+            Err(Error::Length {
                 what: What::Logits,
                 expected: z.len(),
                 actual: self.done,
-            });
+            })
         }
-        let (exp, m) = (self.exp, self.max);
-        let (acc, acc_z) = (self.acc.total(), self.acc_z.total());
-        // H = lse - E_p[z]; with zs = z - m: H = ln(acc) - acc_z / acc.
-        let ln_acc = libm::logf(acc);
+    }
+
+    /// Entropy from the sums (H = lse - E_p[z]; with zs = z - m: H = ln(acc) - acc_z / acc),
+    /// beside `peak_mass`.
+    fn confidence(&self, z: &[f32], ln_acc: f32, peak_mass: f32) -> Confidence {
         let entropy = if z.len() > 1 {
-            (ln_acc - acc_z / acc) / libm::logf(z.len() as f32)
+            (ln_acc - self.acc_z.total() / self.acc.total()) / libm::logf(z.len() as f32)
         } else {
             0.0
         };
-        let p = |x: f32| exp.exp(x - m - ln_acc);
-        let peak_mass = match self.decoder {
-            Decoder::TopK { k, .. } | Decoder::Mean { k } => scratch
-                .select(z, usize::from(k).min(z.len()))?
-                .iter()
-                .map(|c| p(c.value))
-                .sum(),
-            Decoder::Argmax => p(m),
-            Decoder::SoftArgmax { .. } => neighbourhood_mass(grid, z, argmax(z)?, p),
-        };
-        Ok(Confidence {
+        Confidence {
             peak_mass: peak_mass.min(1.0),
             entropy: entropy.clamp(0.0, 1.0),
-        })
+        }
     }
 }
 

@@ -27,8 +27,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result, What};
 use crate::grid::{Grid3, MAX_AXIS_BINS};
+use crate::kernels::{Kernels, Portable};
 use crate::math::{self, Exp};
-use crate::topk::{argmax, TopK};
+use crate::topk::{argmax, Cand, TopK};
 
 /// How a heatmap is turned into one point.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -232,28 +233,23 @@ impl Decoder {
         z: &[f32],
         scratch: &mut TopK<K, M>,
     ) -> Result<[f32; 3]> {
+        self.decode_with(grid, z, scratch, &Portable)
+    }
+
+    /// [`Decoder::decode`] with `kernels` for the top-k selection's pass (the same point).
+    pub fn decode_with<const K: usize, const M: usize>(
+        &self,
+        grid: &Grid3,
+        z: &[f32],
+        scratch: &mut TopK<K, M>,
+        kernels: &impl Kernels,
+    ) -> Result<[f32; 3]> {
         self.validate()?;
         check_len(grid, z)?;
         match *self {
-            Decoder::TopK {
-                k,
-                temperature,
-                exp,
-            } => {
-                let sel = scratch.select(z, usize::from(k).min(z.len()))?;
-                let top = sel.iter().fold(f32::NEG_INFINITY, |m, c| m.max(c.value));
-                let mut mean = Mean3::new(grid);
-                for c in sel {
-                    mean.add_voxel(c.index as usize, exp.exp((c.value - top) / temperature));
-                }
-                Ok(mean.finish())
-            }
-            Decoder::Mean { k } => {
-                let mut mean = Mean3::new(grid);
-                for c in scratch.select(z, usize::from(k).min(z.len()))? {
-                    mean.add_voxel(c.index as usize, 1.0);
-                }
-                Ok(mean.finish())
+            Decoder::TopK { k, .. } | Decoder::Mean { k } => {
+                let sel = scratch.select_with(z, usize::from(k).min(z.len()), kernels)?;
+                Ok(self.point(grid, sel))
             }
             Decoder::Argmax => {
                 let i = argmax(z)?;
@@ -265,6 +261,29 @@ impl Decoder {
             }
             Decoder::SoftArgmax { temperature, exp } => Ok(soft_argmax(grid, z, temperature, exp)?),
         }
+    }
+
+    /// The point a top-k decoder (softmax-weighted) or a mean decoder (unweighted) makes of its
+    /// selection `sel`; the other decoders select nothing and get the grid's first center.
+    pub(crate) fn point(&self, grid: &Grid3, sel: &[Cand]) -> [f32; 3] {
+        let mut mean = Mean3::new(grid);
+        match *self {
+            Decoder::TopK {
+                temperature, exp, ..
+            } => {
+                let top = sel.iter().fold(f32::NEG_INFINITY, |m, c| m.max(c.value));
+                for c in sel {
+                    mean.add_voxel(c.index as usize, exp.exp((c.value - top) / temperature));
+                }
+            }
+            Decoder::Mean { .. } => {
+                for c in sel {
+                    mean.add_voxel(c.index as usize, 1.0);
+                }
+            }
+            Decoder::Argmax | Decoder::SoftArgmax { .. } => {}
+        }
+        mean.finish()
     }
 }
 

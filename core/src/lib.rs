@@ -11,6 +11,7 @@ pub mod format;
 pub mod grid;
 pub mod gripper;
 pub mod head;
+pub mod kernels;
 pub mod layout;
 pub mod logits;
 pub mod loss;

@@ -19,7 +19,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result, What};
 
-const LANES: usize = 8;
+/// Lanes of the core's reductions ([`Lanes`], the finiteness probe).
+pub const LANES: usize = 8;
 
 /// Which exponential the soft decoders and the loss use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -201,8 +202,9 @@ pub fn sum(z: &[f32]) -> f32 {
 
 /// A running sum in eight lanes: element `i` of a stream goes to lane `i % 8`, so a stream
 /// added in pieces whose lengths are multiples of 8 sums exactly as [`sum`] of the whole.
+/// The lanes are public so that a vector kernel can add into them in the same order.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct Lanes([f32; LANES]);
+pub struct Lanes(pub [f32; LANES]);
 
 impl Lanes {
     /// Adds `z` to the lanes, starting at lane 0.

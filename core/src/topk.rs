@@ -1,7 +1,7 @@
 //! Allocation-free top-k selection with a bounded worst case, and hard argmax.
 //!
 //! One streaming pass computes the maximum of every chunk of 256 (or more) logits and checks that
-//! all are finite. The k-th largest chunk maximum is a lower bound on the k-th largest logit, so
+//! all are finite (a [`Kernels`] pass, the host's CPU-specific one if it passes one). The k-th largest chunk maximum is a lower bound on the k-th largest logit, so
 //! only the chunks ranked in the top k by their maximum (ties: lower chunk first) can hold a
 //! winner, and no logit below that bound can. The chunks are ranked in one screened pass over
 //! their maxima (a selection for k > 32), then visited best first, into a k-element min-heap: a
@@ -26,6 +26,7 @@
 use core::cmp::Ordering;
 
 use crate::error::{Error, Result, What};
+use crate::kernels::{Kernels, Portable};
 use crate::math;
 
 /// Default capacity of a [`TopK`]: the largest k of the paper's ablation is 1000.
@@ -97,6 +98,11 @@ impl<const K: usize, const M: usize> TopK<K, M> {
 
     /// The `k` largest logits of `z` (ties: lower index first), in no particular order.
     pub fn select(&mut self, z: &[f32], k: usize) -> Result<&[Cand]> {
+        self.select_with(z, k, &Portable)
+    }
+
+    /// [`TopK::select`] with `kernels` computing the chunk maxima (the same selection).
+    pub fn select_with(&mut self, z: &[f32], k: usize, kernels: &impl Kernels) -> Result<&[Cand]> {
         if k == 0 {
             return Err(Error::InvalidParameter {
                 name: "k",
@@ -110,14 +116,9 @@ impl<const K: usize, const M: usize> TopK<K, M> {
         let chunk = chunk_size(z.len(), M.min(usize::from(u16::MAX)));
         let n_chunks = z.len().div_ceil(chunk);
 
-        // Pass 1: every chunk's maximum, and a sum of all logits that is finite if they are.
-        let mut sums = math::SumProbe::default();
-        for (c, m) in z.chunks(chunk).zip(self.chunk_max.iter_mut()) {
-            let (cm, s) = math::max_and_sum(c);
-            *m = cm;
-            math::add_probe(&mut sums, &s);
-        }
-        if !math::all_finite(z, &sums) {
+        // Pass 1: every chunk's maximum, and whether every logit is finite.
+        let maxima = self.chunk_max.get_mut(..n_chunks).unwrap_or_default();
+        if !kernels.chunk_maxima(z, chunk, maxima) {
             return Err(math::first_non_finite(z, What::Logits));
         }
 

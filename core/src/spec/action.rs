@@ -26,6 +26,7 @@ use crate::decode::Decoder;
 use crate::error::{Error, Result, What};
 use crate::grid::Grid3;
 use crate::gripper::Gripper;
+use crate::kernels::{Kernels, Portable};
 use crate::layout::MAX_DIM;
 use crate::logits::SlotLogits;
 use crate::math;
@@ -60,7 +61,7 @@ impl Action {
 }
 
 /// Relabels a branch-agnostic error with the branch it came from.
-fn relabel(e: Error, what: What) -> Error {
+pub(crate) fn relabel(e: Error, what: What) -> Error {
     match e {
         Error::Length {
             expected, actual, ..
@@ -212,7 +213,35 @@ impl HeadSpec {
         slot: SlotLogits<'_>,
         scratch: &mut TopK<K, M>,
     ) -> Result<Action> {
-        let SlotLogits { trans, rot, grip } = slot;
+        self.decode_action_with(decoder, slot, scratch, &Portable)
+    }
+
+    /// [`HeadSpec::decode_action`] with `kernels` for the top-k selection's pass (the same
+    /// action).
+    pub fn decode_action_with<const K: usize, const M: usize>(
+        &self,
+        decoder: &Decoder,
+        slot: SlotLogits<'_>,
+        scratch: &mut TopK<K, M>,
+        kernels: &impl Kernels,
+    ) -> Result<Action> {
+        let t = decoder
+            .decode_with(&self.trans_grid, slot.trans, scratch, kernels)
+            .map_err(|e| relabel(e, What::Translation))?;
+        let r = match (self.layout.rot(), &self.rot_grid) {
+            (Some(_), Some(g)) => Some(
+                decoder
+                    .decode_with(g, slot.rot, scratch, kernels)
+                    .map_err(|e| relabel(e, What::Rotation))?,
+            ),
+            _ => None,
+        };
+        self.action(t, r, slot.grip)
+    }
+
+    /// The action in robot units from the decoded translation and rotation points (normalized
+    /// units) and the gripper logits.
+    pub(crate) fn action(&self, t: [f32; 3], r: Option<[f32; 3]>, grip: &[f32]) -> Result<Action> {
         let mut values = [0.0; MAX_DIM];
         let mut put = |dims: [usize; 3], p: [f32; 3]| {
             for (&d, v) in dims.iter().zip(p) {
@@ -221,14 +250,8 @@ impl HeadSpec {
                 }
             }
         };
-        let t = decoder
-            .decode(&self.trans_grid, trans, scratch)
-            .map_err(|e| relabel(e, What::Translation))?;
         put(self.layout.trans(), t);
-        if let (Some(dims), Some(g)) = (self.layout.rot(), &self.rot_grid) {
-            let r = decoder
-                .decode(g, rot, scratch)
-                .map_err(|e| relabel(e, What::Rotation))?;
+        if let (Some(dims), Some(r)) = (self.layout.rot(), r) {
             put(dims, r);
         }
         let gripper = match self.layout.grip() {

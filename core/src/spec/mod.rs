@@ -21,6 +21,7 @@
 
 pub mod action;
 pub mod builder;
+mod slot;
 pub mod tensors;
 
 pub use action::{Action, SlotConfidence, SlotTarget};

@@ -2,8 +2,8 @@
 //!
 //! Shared by `benches/decode.rs` (which times the Rust decoders on them) and
 //! `examples/bench_logits.rs` (which writes them as raw little-endian f32 files for
-//! `bench/decode_numpy.py`), both through `#[path]`, so Rust and numpy decode the very same
-//! numbers. Nothing here is part of the library.
+//! `bench/decode_numpy.py` and `bench/decode_torch.py`), both through `#[path]`, so Rust, numpy
+//! and PyTorch decode the very same numbers. Nothing here is part of the library.
 
 use actionmap_core::{ActionLayout, Axis, Decoder, Grid3, HeadKind, HeadSpec};
 
@@ -39,15 +39,18 @@ pub enum Ordering {
     Descending,
     /// Every logit equal: every voxel ties, the lowest indices must win.
     Equal,
+    /// Pure Gaussian noise, N(0, 1): an untrained or uncertain head, no peak to screen by.
+    Noise,
 }
 
 impl Ordering {
     /// Every case, random first.
-    pub const ALL: [Ordering; 4] = [
+    pub const ALL: [Ordering; 5] = [
         Ordering::Random,
         Ordering::Ascending,
         Ordering::Descending,
         Ordering::Equal,
+        Ordering::Noise,
     ];
 
     /// The case's name, as used in file and benchmark names.
@@ -57,6 +60,7 @@ impl Ordering {
             Ordering::Ascending => "ascending",
             Ordering::Descending => "descending",
             Ordering::Equal => "equal",
+            Ordering::Noise => "noise",
         }
     }
 }
@@ -96,6 +100,10 @@ pub fn fill(ordering: Ordering, seed: u64, shape: [usize; 3], out: &mut [f32]) {
             }
         }
         Ordering::Equal => out.iter_mut().for_each(|z| *z = 0.5),
+        Ordering::Noise => {
+            let mut rng = Rng::new(seed ^ 0x6e6f_6973_65);
+            out.iter_mut().for_each(|z| *z = rng.normal());
+        }
     }
 }
 
@@ -127,7 +135,7 @@ impl Case {
             fill(ordering, 1000 + 2 * s, TRANS, t);
             fill(ordering, 1001 + 2 * s, ROT, r);
             *g = match ordering {
-                Ordering::Random => 3.0 * grip_rng.normal(),
+                Ordering::Random | Ordering::Noise => 3.0 * grip_rng.normal(),
                 Ordering::Ascending => 1.0,
                 Ordering::Descending => -1.0,
                 Ordering::Equal => 0.0,

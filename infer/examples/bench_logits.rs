@@ -1,10 +1,11 @@
 //! Writes the decode benchmark's logits for `bench/decode_numpy.py`.
 //!
-//! `cargo run --release -p actionmap-core --example bench_logits [-- OUT_DIR]` (default
-//! `target/bench-logits`) writes, per case (`random`, `ascending`, `descending`, `equal`):
+//! `cargo run --release -p actionmap-infer --example bench_logits [-- OUT_DIR]` (default
+//! `target/bench-logits`) writes, per case (`random`, `ascending`, `descending`, `equal`,
+//! `noise`):
 //! `CASE.trans.f32` (8 x 55,296), `CASE.rot.f32` (8 x 13,824), `CASE.grip.f32` (8) as raw
-//! little-endian f32, and `CASE.rust.f32` (8 x 7), the actions this crate decodes from them with
-//! `topk:10:1.0`, for the script to check its own result against. `meta.json` holds the grids
+//! little-endian f32, and `CASE.rust.f32` (8 x 7), the actions the core decodes from them with
+//! `topk:10:1.0`, for the scripts to check their own results against. `meta.json` holds the grids
 //! and the decoder; `fast_exp.json` the decoding error of `:fast` (`math::exp_fast`) against the
 //! exact decoders over 300 random translation heatmaps, in normalized units. The numbers come
 //! from `benches/common/logits.rs`, the generator the Criterion benchmark uses.

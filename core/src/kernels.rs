@@ -1,0 +1,80 @@
+//! The two passes over every logit that dominate decoding and confidence, behind one trait.
+//!
+//! A top-k decode is one pass computing every chunk's maximum (and proving every logit finite);
+//! a confidence is one pass summing exponentials. [`Portable`] is the core's own version of both,
+//! plain Rust that the compiler vectorizes for whatever target it builds (SSE2 on a baseline
+//! x86-64); a host may pass a version for its CPU instead (`actionmap-infer` picks AVX2 or
+//! AVX-512 at run time), which must give the same results: the same maxima and verdict, and the
+//! same sums in the same lane order, so a decode or confidence through it is bit-identical.
+//!
+//! ```
+//! use actionmap_core::kernels::{Kernels, Portable};
+//! use actionmap_core::math::Lanes;
+//! let z = [1.0f32, -2.0, 3.0, 0.5];
+//! let mut maxima = [0.0f32; 2];
+//! assert!(Portable.chunk_maxima(&z, 2, &mut maxima));
+//! assert_eq!(maxima, [1.0, 3.0]);
+//! let (mut acc, mut acc_z) = (Lanes::default(), Lanes::default());
+//! Portable.exp_fast_sums(&z, 3.0, &mut acc, &mut acc_z);
+//! assert!((acc.total() - (1.0 + (-2.0f32).exp() + (-5.0f32).exp() + (-2.5f32).exp())).abs() < 1e-6);
+//! ```
+
+use crate::math::{self, Lanes};
+
+/// Elements a confidence pass sums per block: exponentials formed first, then summed in eight
+/// lanes, so both loops vectorize (one running sum cannot: each add waits on the last). Lane
+/// `i % 8` of a block takes its element `i`, so any split into whole blocks sums alike.
+pub const BLOCK: usize = 256;
+
+/// The full-grid passes of the decoders and of the confidence.
+pub trait Kernels {
+    /// Writes the maximum of each `chunk`-element piece of `z` (the last may be shorter) to
+    /// `maxima`, one per piece, and returns whether every element of `z` is finite. NaNs are
+    /// skipped by the maxima (the verdict reports them); `chunk` is a multiple of 16.
+    fn chunk_maxima(&self, z: &[f32], chunk: usize, maxima: &mut [f32]) -> bool;
+
+    /// For every `x` of `z`, in blocks of [`BLOCK`]: adds `e = math::exp_fast(x - m)` to `acc`
+    /// and `e * (x - m)` (0 where `e` is 0) to `acc_z`, element `i` of a block to lane `i % 8`.
+    fn exp_fast_sums(&self, z: &[f32], m: f32, acc: &mut Lanes, acc_z: &mut Lanes);
+}
+
+/// The core's own kernels: portable Rust, the reference for every other implementation.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Portable;
+
+impl Kernels for Portable {
+    fn chunk_maxima(&self, z: &[f32], chunk: usize, maxima: &mut [f32]) -> bool {
+        let mut sums = math::SumProbe::default();
+        for (c, m) in z.chunks(chunk.max(1)).zip(maxima.iter_mut()) {
+            let (cm, s) = math::max_and_sum(c);
+            *m = cm;
+            math::add_probe(&mut sums, &s);
+        }
+        math::all_finite(z, &sums)
+    }
+
+    fn exp_fast_sums(&self, z: &[f32], m: f32, acc: &mut Lanes, acc_z: &mut Lanes) {
+        exp_sums(z, m, math::exp_fast, acc, acc_z);
+    }
+}
+
+/// [`Kernels::exp_fast_sums`] with any exponential `exp`. Always inlined, so that a host
+/// kernel compiled for wider vectors (`#[target_feature]`) runs this very code, vectorized for
+/// its CPU: the same operations per element and the same lane order, so the same sums.
+#[inline(always)]
+pub fn exp_sums(z: &[f32], m: f32, exp: impl Fn(f32) -> f32, acc: &mut Lanes, acc_z: &mut Lanes) {
+    let mut buf = [0.0f32; BLOCK];
+    for c in z.chunks(BLOCK) {
+        let e = buf.get_mut(..c.len()).unwrap_or_default();
+        for (e, &x) in e.iter_mut().zip(c) {
+            *e = exp(x - m);
+        }
+        acc.add(e);
+        // A weight that underflowed adds nothing; skipping it keeps out 0 * -inf, the NaN
+        // of logits more than f32::MAX apart.
+        for (e, &x) in e.iter_mut().zip(c) {
+            *e = if *e > 0.0 { *e * (x - m) } else { 0.0 };
+        }
+        acc_z.add(e);
+    }
+}

@@ -1,0 +1,223 @@
+//! The core's full-grid kernels for the CPU this runs on, chosen once at run time.
+//!
+//! [`Dispatch::detect`] picks AVX-512, AVX2 or the core's portable kernels. The chunk maxima are
+//! written with `std::arch` intrinsics (four independent `max` and four `add` chains, full-width
+//! vectors: the portable code runs on 128-bit vectors, and LLVM, left to widen it, merges the
+//! chains into one and waits on its latency). The confidence's sums are the core's own
+//! [`actionmap_core::kernels::exp_sums`] compiled for the wider vectors, so they are the same
+//! operations in the same lane order. Either way the results equal the portable kernels', bit
+//! for bit (`infer/tests/kernels.rs`).
+
+use actionmap_core::kernels::{Kernels, Portable};
+use actionmap_core::math::Lanes;
+
+/// Which kernels run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Dispatch {
+    /// The core's portable kernels.
+    Portable,
+    /// AVX2 (256-bit vectors).
+    Avx2,
+    /// AVX-512F (512-bit vectors).
+    Avx512,
+}
+
+impl Dispatch {
+    /// The widest kernels this CPU runs.
+    pub fn detect() -> Dispatch {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                return Dispatch::Avx512;
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                return Dispatch::Avx2;
+            }
+        }
+        Dispatch::Portable
+    }
+
+    /// Every kernel set this CPU runs, portable first (what the equivalence tests compare).
+    pub fn available() -> Vec<Dispatch> {
+        let best = Dispatch::detect();
+        [Dispatch::Portable, Dispatch::Avx2, Dispatch::Avx512]
+            .into_iter()
+            .filter(|d| *d <= best)
+            .collect()
+    }
+
+    /// The name printed by the benchmarks.
+    pub fn name(self) -> &'static str {
+        match self {
+            Dispatch::Portable => "portable",
+            Dispatch::Avx2 => "avx2",
+            Dispatch::Avx512 => "avx512",
+        }
+    }
+}
+
+impl PartialOrd for Dispatch {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+impl Ord for Dispatch {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        (*self as u8).cmp(&(*other as u8))
+    }
+}
+
+impl Kernels for Dispatch {
+    fn chunk_maxima(&self, z: &[f32], chunk: usize, maxima: &mut [f32]) -> bool {
+        match self {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `detect` chose these kernels only where the CPU has the feature; a
+            // hand-built `Dispatch` is checked again here.
+            Dispatch::Avx512 if std::arch::is_x86_feature_detected!("avx512f") => unsafe {
+                x86::chunk_maxima_avx512(z, chunk, maxima)
+            },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above, for AVX2.
+            Dispatch::Avx2 if std::arch::is_x86_feature_detected!("avx2") => unsafe {
+                x86::chunk_maxima_avx2(z, chunk, maxima)
+            },
+            _ => Portable.chunk_maxima(z, chunk, maxima),
+        }
+    }
+
+    fn exp_fast_sums(&self, z: &[f32], m: f32, acc: &mut Lanes, acc_z: &mut Lanes) {
+        match self {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as in `chunk_maxima`.
+            Dispatch::Avx512 if std::arch::is_x86_feature_detected!("avx512f") => unsafe {
+                x86::exp_fast_sums_avx512(z, m, acc, acc_z)
+            },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as in `chunk_maxima`.
+            Dispatch::Avx2 if std::arch::is_x86_feature_detected!("avx2") => unsafe {
+                x86::exp_fast_sums_avx2(z, m, acc, acc_z)
+            },
+            _ => Portable.exp_fast_sums(z, m, acc, acc_z),
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use std::arch::x86_64::*;
+
+    use actionmap_core::kernels::exp_sums;
+    use actionmap_core::math::{exp_fast, Lanes};
+
+    /// The maximum of a tail too short for a vector (NaNs skipped, as the vectors do), and
+    /// whether it is all finite.
+    fn scalar_max(tail: &[f32], mut m: f32) -> (f32, bool) {
+        let mut finite = true;
+        for &x in tail {
+            m = if x > m { x } else { m };
+            finite &= x.is_finite();
+        }
+        (m, finite)
+    }
+
+    /// Chunk maxima on 512-bit vectors: per chunk four `max` chains; the finiteness probe, four
+    /// running sums over all chunks, is finite whenever every element is (else a plain scan
+    /// decides, as in the portable kernel).
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn chunk_maxima_avx512(z: &[f32], chunk: usize, maxima: &mut [f32]) -> bool {
+        let mut sums = [_mm512_setzero_ps(); 4];
+        let mut finite = true;
+        for (c, out) in z.chunks(chunk.max(1)).zip(maxima.iter_mut()) {
+            let mut mx = [_mm512_set1_ps(f32::NEG_INFINITY); 4];
+            let quads = c.chunks_exact(64);
+            let rest = quads.remainder();
+            for q in quads {
+                for (j, (m, s)) in mx.iter_mut().zip(sums.iter_mut()).enumerate() {
+                    // SAFETY: `q` holds 64 floats, so 16 from 16 * j are in bounds.
+                    let x = unsafe { _mm512_loadu_ps(q.as_ptr().add(16 * j)) };
+                    // max(x, m) is m where x is NaN, as the portable `x > m` select.
+                    *m = _mm512_max_ps(x, *m);
+                    *s = _mm512_add_ps(*s, x);
+                }
+            }
+            let singles = rest.chunks_exact(16);
+            let tail = singles.remainder();
+            for v in singles {
+                // SAFETY: `v` holds 16 floats.
+                let x = unsafe { _mm512_loadu_ps(v.as_ptr()) };
+                mx[0] = _mm512_max_ps(x, mx[0]);
+                sums[0] = _mm512_add_ps(sums[0], x);
+            }
+            let m = _mm512_max_ps(_mm512_max_ps(mx[0], mx[1]), _mm512_max_ps(mx[2], mx[3]));
+            let (m, ok) = scalar_max(tail, _mm512_reduce_max_ps(m));
+            *out = m;
+            finite &= ok;
+        }
+        let s = _mm512_add_ps(
+            _mm512_add_ps(sums[0], sums[1]),
+            _mm512_add_ps(sums[2], sums[3]),
+        );
+        // Lanes all finite: x - x is 0 for a finite x and NaN for inf or NaN.
+        let probe = _mm512_sub_ps(s, s);
+        let sums_finite = _mm512_cmp_ps_mask::<_CMP_EQ_OQ>(probe, _mm512_setzero_ps()) == 0xffff;
+        finite && (sums_finite || z.iter().all(|x| x.is_finite()))
+    }
+
+    /// [`chunk_maxima_avx512`] on 256-bit vectors.
+    #[target_feature(enable = "avx2")]
+    pub(super) fn chunk_maxima_avx2(z: &[f32], chunk: usize, maxima: &mut [f32]) -> bool {
+        let mut sums = [_mm256_setzero_ps(); 4];
+        let mut finite = true;
+        for (c, out) in z.chunks(chunk.max(1)).zip(maxima.iter_mut()) {
+            let mut mx = [_mm256_set1_ps(f32::NEG_INFINITY); 4];
+            let quads = c.chunks_exact(32);
+            let rest = quads.remainder();
+            for q in quads {
+                for (j, (m, s)) in mx.iter_mut().zip(sums.iter_mut()).enumerate() {
+                    // SAFETY: `q` holds 32 floats, so 8 from 8 * j are in bounds.
+                    let x = unsafe { _mm256_loadu_ps(q.as_ptr().add(8 * j)) };
+                    *m = _mm256_max_ps(x, *m);
+                    *s = _mm256_add_ps(*s, x);
+                }
+            }
+            let singles = rest.chunks_exact(8);
+            let tail = singles.remainder();
+            for v in singles {
+                // SAFETY: `v` holds 8 floats.
+                let x = unsafe { _mm256_loadu_ps(v.as_ptr()) };
+                mx[0] = _mm256_max_ps(x, mx[0]);
+                sums[0] = _mm256_add_ps(sums[0], x);
+            }
+            let m = _mm256_max_ps(_mm256_max_ps(mx[0], mx[1]), _mm256_max_ps(mx[2], mx[3]));
+            let mut lanes = [0.0f32; 8];
+            // SAFETY: `lanes` holds 8 floats.
+            unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), m) };
+            let m = lanes
+                .iter()
+                .fold(f32::NEG_INFINITY, |a, &b| if b > a { b } else { a });
+            let (m, ok) = scalar_max(tail, m);
+            *out = m;
+            finite &= ok;
+        }
+        let s = _mm256_add_ps(
+            _mm256_add_ps(sums[0], sums[1]),
+            _mm256_add_ps(sums[2], sums[3]),
+        );
+        let probe = _mm256_sub_ps(s, s);
+        let ok = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_EQ_OQ>(probe, _mm256_setzero_ps()));
+        finite && (ok == 0xff || z.iter().all(|x| x.is_finite()))
+    }
+
+    /// The core's sums of fast exponentials, compiled for AVX-512.
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn exp_fast_sums_avx512(z: &[f32], m: f32, acc: &mut Lanes, acc_z: &mut Lanes) {
+        exp_sums(z, m, exp_fast, acc, acc_z);
+    }
+
+    /// The core's sums of fast exponentials, compiled for AVX2.
+    #[target_feature(enable = "avx2")]
+    pub(super) fn exp_fast_sums_avx2(z: &[f32], m: f32, acc: &mut Lanes, acc_z: &mut Lanes) {
+        exp_sums(z, m, exp_fast, acc, acc_z);
+    }
+}

@@ -1,0 +1,133 @@
+#![allow(clippy::unwrap_used, clippy::indexing_slicing)]
+//! Every kernel set this CPU runs (AVX-512, AVX2) against the core's portable kernels: the same
+//! chunk maxima and finiteness verdict, bit-identical sums, and so bit-identical decodes and
+//! confidences at the LIBERO grid in every ordering.
+
+use actionmap_core::kernels::{Kernels, Portable};
+use actionmap_core::math::{Exp, Lanes};
+use actionmap_core::synth::{ordered_logits, Order, Rng};
+use actionmap_core::{ActionLayout, Decoder, HeadKind, HeadSpec, SlotLogits, TopK, ABLATION};
+use actionmap_infer::Dispatch;
+
+fn inputs(rng: &mut Rng) -> Vec<Vec<f32>> {
+    let mut v = Vec::new();
+    for n in [
+        0, 1, 7, 15, 16, 17, 63, 64, 65, 255, 256, 257, 1000, 4096, 13_824,
+    ] {
+        v.push((0..n).map(|_| 4.0 * rng.normal()).collect::<Vec<f32>>());
+    }
+    // Zeros of both signs, huge values whose sums overflow, and equal runs.
+    v.push(
+        (0..300)
+            .map(|i| if i % 3 == 0 { -0.0 } else { 0.0 })
+            .collect(),
+    );
+    v.push(
+        (0..300)
+            .map(|i| if i % 2 == 0 { f32::MAX } else { 1.0 })
+            .collect(),
+    );
+    v.push(vec![-3.5; 513]);
+    v
+}
+
+#[test]
+fn chunk_maxima_and_verdicts_match_the_portable_kernel() {
+    let mut rng = Rng::new(1);
+    for k in Dispatch::available() {
+        for z in inputs(&mut rng) {
+            for chunk in [16, 32, 256, 1024] {
+                let n = z.len().div_ceil(chunk);
+                let (mut a, mut b) = (vec![0.0; n], vec![0.0; n]);
+                assert_eq!(
+                    k.chunk_maxima(&z, chunk, &mut a),
+                    Portable.chunk_maxima(&z, chunk, &mut b)
+                );
+                assert_eq!(a, b, "{k:?}, n {}, chunk {chunk}", z.len());
+            }
+            // Any one non-finite value anywhere is caught.
+            for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+                for at in [0, z.len() / 2, z.len().saturating_sub(1)] {
+                    if at < z.len() {
+                        let mut y = z.clone();
+                        y[at] = bad;
+                        let mut m = vec![0.0; y.len().div_ceil(256)];
+                        assert!(!k.chunk_maxima(&y, 256, &mut m), "{k:?} {bad} at {at}");
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn exp_sums_are_bit_identical_to_the_portable_kernel() {
+    let mut rng = Rng::new(2);
+    for k in Dispatch::available() {
+        for z in inputs(&mut rng)
+            .into_iter()
+            .filter(|z| z.iter().all(|x| x.abs() < 1e30))
+        {
+            let m = z.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
+            // Also far-off maxima: exponentials that underflow, the clamp's ends.
+            for m in [m, m + 80.0, m + 87.4, m + 200.0] {
+                let (mut a, mut az) = (Lanes([0.5; 8]), Lanes::default());
+                let (mut b, mut bz) = (Lanes([0.5; 8]), Lanes::default());
+                k.exp_fast_sums(&z, m, &mut a, &mut az);
+                Portable.exp_fast_sums(&z, m, &mut b, &mut bz);
+                let bits = |l: &Lanes| l.0.map(f32::to_bits);
+                assert_eq!(bits(&a), bits(&b), "{k:?} n {} m {m}", z.len());
+                assert_eq!(bits(&az), bits(&bz), "{k:?} n {} m {m}", z.len());
+            }
+        }
+    }
+}
+
+#[test]
+fn decodes_and_confidences_at_the_libero_grid_are_bit_identical() {
+    let spec = HeadSpec::builder(HeadKind::Heatmap, ActionLayout::XYZ_RPY_G)
+        .trans_shape([48, 48, 24])
+        .rot_shape([24, 24, 24])
+        .build()
+        .unwrap();
+    let mut rng = Rng::new(3);
+    let mut trans = vec![0.0; spec.trans_bins()];
+    let mut rot = vec![0.0; spec.rot_bins()];
+    let mut top = Box::new(TopK::<1024, 4096>::new());
+    let noise = |z: &mut [f32], rng: &mut Rng| z.iter_mut().for_each(|v| *v = rng.normal());
+    for case in 0..5 {
+        match Order::ALL.get(case) {
+            Some(&o) => {
+                ordered_logits(&spec.trans_grid, o, &mut rng, &mut trans).unwrap();
+                ordered_logits(spec.rot_grid.as_ref().unwrap(), o, &mut rng, &mut rot).unwrap();
+            }
+            None => {
+                noise(&mut trans, &mut rng);
+                noise(&mut rot, &mut rng);
+            }
+        }
+        let slot = SlotLogits {
+            trans: &trans,
+            rot: &rot,
+            grip: &[0.3],
+        };
+        let decoders: Vec<Decoder> = ABLATION
+            .iter()
+            .map(|d| d.with_exp(Exp::Fast))
+            .chain(ABLATION)
+            .collect();
+        for d in decoders {
+            let want = spec
+                .decode_slot(&d, Exp::Fast, slot, &mut *top, &Portable)
+                .unwrap();
+            for k in Dispatch::available() {
+                let got = spec
+                    .decode_slot(&d, Exp::Fast, slot, &mut *top, &k)
+                    .unwrap();
+                assert_eq!(got, want, "{d} with {k:?}, case {case}");
+                let a = spec.decode_action_with(&d, slot, &mut *top, &k).unwrap();
+                assert_eq!(a, want.0, "{d} with {k:?}, case {case}");
+            }
+        }
+    }
+}
