@@ -1,6 +1,7 @@
 # Shared by bench/serve/interop.sh and bench/serve/latency.sh (sourced, not run):
 #   serve_setup          builds the trainer (release) and the pinned venv target/serve-venv
-#   serve_head OUT ARGS  writes a features file and fits a head on it (ARGS go to `trainer fit`)
+#   serve_head OUT [--per-slot] [--layout L] ARGS  writes a features file and fits a head on it
+#                        (ARGS go to `trainer fit`)
 #   serve_start HEAD ARGS  starts `trainer serve HEAD --port 0 ARGS` and waits for its
 #                        `serving ... on ws://HOST:PORT` line; sets SERVE_PID and SERVE_PORT
 #   serve_stop           SIGTERM to that server; fails unless it exits 0
@@ -29,13 +30,17 @@ serve_setup() {
     "$py" -m pip install --quiet --disable-pip-version-check -r "$root/bench/serve/requirements.txt"
 }
 
-# serve_head OUT.amap [--per-slot] [trainer fit flags...]
+# serve_head OUT.amap [--per-slot] [--layout LAYOUT] [trainer fit flags...]
 serve_head() {
     local out="$1" shape=()
     shift
     if [ "${1:-}" = "--per-slot" ]; then
         shape=(--per-slot)
         shift
+    fi
+    if [ "${1:-}" = "--layout" ]; then
+        shape+=(--layout "$2")
+        shift 2
     fi
     local features="${out%.amap}.features.safetensors"
     "$py" "$root/bench/serve/make_features.py" "$features" ${shape[@]+"${shape[@]}"}

@@ -1,23 +1,28 @@
-"""Round-trip latency of `trainer serve` through openpi's client, on loopback.
+"""Round-trip latency of policy servers through openpi's client, on loopback, in alternating rounds.
 
-    python latency.py [--obs-key state] [--requests N] [--seconds S] NAME=PORT [...]
+    python latency.py [--obs-key state] [--requests N] [--rounds R] [--seconds S]
+                      [--clients 1,4] [--check-p50 NAME=MS] [--check-ratio NAME/PEER=X] NAME=PORT...
 
-Per server, with float64 39-D observations (what MetaWorld sends), one client and then two
-clients at once: the client's round trip (`WebsocketClientPolicy.infer`, msgpack packing and
-unpacking included), the server's own `infer_ms` (forward pass and decoding) as the in-run peer,
-and its `prev_total_ms` (message arrival to reply sent). Prints a Markdown table of p50 / p99.
-Each row stops after N requests or S seconds, whichever comes first.
+Per server and client count (1, then 4 at once), with float64 observations shaped as the
+server's metadata says: the client's round trip (`WebsocketClientPolicy.infer`, msgpack packing
+and unpacking included), the server's own `infer_ms` and its `prev_total_ms` (message arrival to
+reply sent). The N requests of a row are spread over R rounds that visit the servers in turn,
+the order reversed every round, so a load on the shared machine hits every server alike.
+Prints a Markdown table of p50 / p99 and, for each `--check-ratio A/B=X`, B's p50 over A's;
+exits 1 if a `--check-p50` (A's 1-client p50 at most MS) or `--check-ratio` (at least X at
+every client count) target is missed.
 """
 
 import argparse
 import concurrent.futures
 import os
+import sys
 import time
 
 import numpy as np
 from openpi_client import websocket_client_policy
 
-WARMUP = 20
+WARMUP = 10
 POOL = 64
 
 
@@ -42,46 +47,92 @@ def run_client(port, key, shape, requests, seconds, seed):
     return rt, infer, total
 
 
-def row(name, port, key, clients, requests, seconds):
-    shape = tuple(
-        websocket_client_policy.WebsocketClientPolicy("127.0.0.1", port)
-        .get_server_metadata()["features_shape"]
-    )
+def shape_of(port):
+    meta = websocket_client_policy.WebsocketClientPolicy("127.0.0.1", port).get_server_metadata()
+    return tuple(meta["features_shape"])
+
+
+def one_round(port, key, shape, clients, requests, seconds, seed):
     with concurrent.futures.ThreadPoolExecutor(clients) as pool:
         parts = [
-            pool.submit(run_client, port, key, shape, requests // clients, seconds, c)
+            pool.submit(run_client, port, key, shape, max(1, requests // clients), seconds,
+                        seed + c)
             for c in range(clients)
         ]
-        results = [p.result() for p in parts]
-    rt, infer, total = (np.concatenate([r[k] for r in results]) for k in range(3))
-
-    def p(x):
-        return np.percentile(x, [50, 99])
-
-    (rt50, rt99), (in50, in99), (to50, to99) = p(rt), p(infer), p(total)
-    return (
-        f"| {name} | {clients} | {len(rt)} | {rt50:.3f} | {rt99:.3f} | {in50:.3f} | {in99:.3f} "
-        f"| {to50:.3f} | {to99:.3f} | {rt50 - in50:.3f} |"
-    )
+        return [p.result() for p in parts]
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--obs-key", default="features")
-    ap.add_argument("--requests", type=int, default=2000)
-    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--requests", type=int, default=1000, help="per server and client count")
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--seconds", type=float, default=60.0, help="cap per round and server")
+    ap.add_argument("--clients", default="1,4")
+    ap.add_argument("--check-p50", action="append", default=[], metavar="NAME=MS")
+    ap.add_argument("--check-ratio", action="append", default=[], metavar="NAME/PEER=X")
     ap.add_argument("servers", nargs="+", help="NAME=PORT")
     a = ap.parse_args()
-    print(f"loopback, {os.cpu_count()} cores shared by client and server; times in ms\n")
-    print(
-        "| head | clients | requests | round trip p50 | p99 | server infer_ms p50 | p99 "
-        "| server total p50 | p99 | round trip - infer (p50) |"
-    )
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    for spec in a.servers:
-        name, port = spec.split("=", 1)
-        for clients in (1, 2):
-            print(row(name, int(port), a.obs_key, clients, a.requests, a.seconds), flush=True)
+    servers = [(n, int(p)) for n, p in (s.split("=", 1) for s in a.servers)]
+    shapes = {name: shape_of(port) for name, port in servers}
+    clients = [int(c) for c in a.clients.split(",")]
+    per_round = max(1, a.requests // a.rounds)
+    got = {}
+    for c in clients:
+        for r in range(a.rounds):
+            order = servers if r % 2 == 0 else servers[::-1]
+            for name, port in order:
+                parts = one_round(port, a.obs_key, shapes[name], c, per_round, a.seconds,
+                                  1000 * r)
+                acc = got.setdefault((name, c), ([], [], []))
+                for part in parts:
+                    for k in range(3):
+                        acc[k].extend(part[k])
+
+    def p(x):
+        return np.percentile(x, [50, 99]) if len(x) else (float("nan"), float("nan"))
+
+    load = open("/proc/loadavg").read().split()[:3]
+    print(f"loopback, {os.cpu_count()} cores shared by clients and servers, {a.rounds} "
+          f"alternating rounds; load average {' '.join(load)} at the end; times in ms\n")
+    print("| server | clients | requests | round trip p50 | p99 | server infer_ms p50 | p99 "
+          "| server total p50 | p99 |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    p50 = {}
+    for name, _ in servers:
+        for c in clients:
+            rt, infer, total = got[(name, c)]
+            (rt50, rt99), (in50, in99), (to50, to99) = p(rt), p(infer), p(total)
+            p50[(name, c)] = rt50
+            print(f"| {name} | {c} | {len(rt)} | {rt50:.3f} | {rt99:.3f} | {in50:.3f} "
+                  f"| {in99:.3f} | {to50:.3f} | {to99:.3f} |", flush=True)
+    missed = []
+    if a.check_ratio:
+        print("\n| head | clients | round trip p50, this project | PyTorch peer | peer / this |")
+        print("|---|---:|---:|---:|---:|")
+    for spec in a.check_ratio:
+        pair, x = spec.split("=")
+        ours, peer = pair.split("/")
+        for c in clients:
+            ratio = p50[(peer, c)] / p50[(ours, c)]
+            print(f"| {ours} | {c} | {p50[(ours, c)]:.3f} | {p50[(peer, c)]:.3f} "
+                  f"| {ratio:.2f}x |")
+            if ratio < float(x):
+                missed.append(f"{ours} with {c} clients: {ratio:.2f}x {peer} (< {x}x)")
+    for spec in a.check_p50:
+        name, ms = spec.split("=")
+        c = clients[0]
+        if p50[(name, c)] > float(ms):
+            missed.append(f"{name} with {c} client: round trip p50 {p50[(name, c)]:.3f} ms "
+                          f"(> {ms} ms)")
+    print()
+    for m in missed:
+        print(f"TARGET MISSED: {m}")
+    if missed:
+        sys.exit(1)
+    print("All targets met: " + ", ".join(
+        [f"{s.split('=')[0]} 1-client p50 <= {s.split('=')[1]} ms" for s in a.check_p50]
+        + [f"{s.split('=')[0]} >= {s.split('=')[1]}x" for s in a.check_ratio]) + ".")
 
 
 if __name__ == "__main__":

@@ -5,9 +5,11 @@
 MetaWorld's action space, and a gripper that closes when the "hand" nears the "object"),
 `task` / `episode` [N] int64, metadata `layout` = "xyz g". Deterministic for a given seed.
 With `--per-slot` the features are [N, T, 39] instead: the state plus a per-slot offset, the
-shape of VLA action-token features.
+shape of VLA action-token features. With `--layout "xyz rpy g"` the actions are 7-D (LIBERO's
+layout): the rotation a further smooth function of the state.
 
     python make_features.py OUT.safetensors [--samples N] [--chunk T] [--seed S] [--per-slot]
+                            [--layout "xyz rpy g"]
 """
 
 import argparse
@@ -24,19 +26,23 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=64)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--per-slot", action="store_true")
+    ap.add_argument("--layout", default="xyz g", choices=["xyz g", "xyz rpy g"])
     a = ap.parse_args()
 
     rng = np.random.default_rng(a.seed)
     n, t, h = a.samples, a.chunk, 39
     states = rng.uniform(-1.0, 1.0, size=(n, h)).astype(np.float32)
     hand, obj = states[:, 0:3], states[:, 4:7]
-    actions = np.empty((n, t, 4), dtype=np.float32)
+    rot = a.layout == "xyz rpy g"
+    actions = np.empty((n, t, 7 if rot else 4), dtype=np.float32)
     for k in range(t):
         # Each slot moves a further fraction of the way from hand to object.
         step = (obj - hand) * (0.5 + 0.1 * k)
         actions[:, k, :3] = np.clip(step, -1.0, 1.0)
+        if rot:
+            actions[:, k, 3:6] = np.clip(0.5 * np.sin(states[:, 7:10] * (1 + 0.1 * k)), -1, 1)
         near = np.linalg.norm(obj - hand, axis=1) < 0.6 + 0.05 * k
-        actions[:, k, 3] = np.where(near, 1.0, -1.0)
+        actions[:, k, -1] = np.where(near, 1.0, -1.0)
     episode = (np.arange(n) * a.episodes // n).astype(np.int64)
     task = (episode % 4).astype(np.int64)
     features = states
@@ -46,7 +52,7 @@ def main() -> None:
     save_file(
         {"features": features, "actions": actions, "task": task, "episode": episode},
         a.out,
-        metadata={"layout": "xyz g"},
+        metadata={"layout": a.layout},
     )
 
 

@@ -212,7 +212,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
                 return Ok(());
             }
             let rows = ds.n * ds.t;
-            let (actions, lt, lr, lg) = predict_with_logits(&model, &ds, &idx, &d, batch)?;
+            let (actions, lt, lr, lg) = predict_with_logits(&model, &ds, &idx, &d, batch, true)?;
             let mut out = vec![Tensor::f32("actions", &shape, &actions)];
             match s.kind {
                 HeadKind::Heatmap => {

@@ -10,8 +10,8 @@
 //! `[T, H]` for a per-slot one, float32, float64 or float16.
 //!
 //! Modules: [`protocol`] (the msgpack-numpy codec), [`message`] (observation, reply, metadata),
-//! [`policy`] (head and decoder to actions, all math in `actionmap-core`), [`server`]
-//! (connections), [`error`]. The `trainer serve` command is [`serve`] behind a CLI.
+//! [`policy`] (head and decoder to actions, through `actionmap-infer`), [`batch`] (concurrent
+//! requests as one forward pass), [`server`] (connections), [`error`]. The `trainer serve` command is [`serve`] behind a CLI.
 //!
 //! ```
 //! use actionmap_core::HeadSpec;
@@ -29,6 +29,7 @@
 //! # }
 //! ```
 
+pub mod batch;
 pub mod error;
 pub mod message;
 pub mod policy;

@@ -1,61 +1,29 @@
 //! The policy: a head and a decoder, from features to an action chunk in robot units.
 //!
-//! Every number comes from the core: [`Head::forward`] / [`Head::forward_regression`], then per
-//! slot of the [`ChunkLogits`] [`HeadSpec::decode_action`] and [`HeadSpec::slot_confidence`] (or
-//! [`HeadSpec::decode_regression`]). Nothing here re-implements the math; the weights file is
-//! read by `actionmap-host`.
+//! Every number comes from `actionmap-infer`'s [`Engine`]: the head's forward pass as matrix
+//! products over all slots (of one observation, or of several requests batched together), then
+//! each slot's action and confidence from the core's decoders. Nothing here re-implements the
+//! math; the weights file is read by `actionmap-host`.
 
-use std::fmt;
 use std::path::Path;
 
-use actionmap_core::spec::HeadKind;
-use actionmap_core::{
-    ChunkLogits, Confidence, Decoder, Head, HeadSpec, InputMode, LogitsMut, TopK,
-};
+use actionmap_core::{Decoder, HeadSpec};
+use actionmap_infer::{Engine, Workspace};
 
 use crate::error::ServeError;
 
+pub use actionmap_infer::Inference;
+
 /// A head's parameters, owned, with the decoder that reads its heatmaps.
-#[derive(Clone)]
+#[derive(Debug, Clone)]
 pub struct Policy {
-    spec: HeadSpec,
-    params: Vec<f32>,
-    decoder: Decoder,
+    engine: Engine,
 }
 
-impl fmt::Debug for Policy {
-    // Millions of parameters say nothing in a log line: show their count.
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.debug_struct("Policy")
-            .field("spec", &self.spec)
-            .field("params", &self.params.len())
-            .field("decoder", &self.decoder)
-            .finish()
-    }
-}
-
-/// Buffers one inference at a time needs; one per connection, reused across its requests.
-#[derive(Debug)]
+/// Buffers inference needs (activations and logits), reused across requests.
+#[derive(Debug, Default)]
 pub struct Scratch {
-    forward: Vec<f32>,
-    trans: Vec<f32>,
-    rot: Vec<f32>,
-    /// Gripper logits of a heatmap head, or the normalized output of a regression head.
-    out: Vec<f32>,
-    top: Box<TopK>,
-}
-
-/// One action chunk and how sure the head is of each slot.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Inference {
-    /// Actions `[T, D]`, row-major, robot units.
-    pub actions: Vec<f32>,
-    /// Per slot, the translation heatmap's confidence (empty for a regression head).
-    pub translation: Vec<Confidence>,
-    /// Per slot, the rotation heatmap's confidence (empty without rotation).
-    pub rotation: Vec<Confidence>,
-    /// Per slot, the probability that the gripper closes (empty without a gripper).
-    pub p_close: Vec<f32>,
+    ws: Workspace,
 }
 
 impl Policy {
@@ -67,17 +35,9 @@ impl Policy {
         params: Vec<f32>,
         decoder: Option<Decoder>,
     ) -> actionmap_core::Result<Policy> {
-        Head::new(spec.clone(), &params)?;
-        let decoder = decoder.unwrap_or(spec.decoder);
-        decoder.validate()?;
-        let policy = Policy {
-            spec,
-            params,
-            decoder,
-        };
-        let zeros = vec![0.0; policy.spec.feature_len()];
-        policy.infer(&zeros, &mut policy.scratch())?;
-        Ok(policy)
+        Ok(Policy {
+            engine: Engine::new(spec, params, decoder)?,
+        })
     }
 
     /// Reads the weights file at `path` (see `actionmap_core::format`).
@@ -91,42 +51,22 @@ impl Policy {
 
     /// The head's spec.
     pub fn spec(&self) -> &HeadSpec {
-        &self.spec
+        self.engine.spec()
     }
 
     /// The decoder of the heatmaps; `None` for a regression head, which has none.
     pub fn decoder(&self) -> Option<Decoder> {
-        (self.spec.kind == HeadKind::Heatmap).then_some(self.decoder)
+        self.engine.decoder()
     }
 
     /// The features shape one observation must have: `[H]` per observation, `[T, H]` per slot.
     pub fn feature_shape(&self) -> Vec<usize> {
-        let h = self.spec.in_dim as usize;
-        match self.spec.input {
-            InputMode::PerObservation => vec![h],
-            InputMode::PerSlot => vec![self.spec.chunk(), h],
-        }
+        self.engine.feature_shape()
     }
 
     /// Fresh buffers for [`Policy::infer`].
     pub fn scratch(&self) -> Scratch {
-        let (s, t) = (&self.spec, self.spec.chunk());
-        let heatmap = s.kind == HeadKind::Heatmap;
-        let per_slot = |n: usize| if heatmap { t * n } else { 0 };
-        Scratch {
-            forward: vec![0.0; s.scratch_len()],
-            trans: vec![0.0; per_slot(s.trans_bins())],
-            rot: vec![0.0; per_slot(s.rot_bins())],
-            out: vec![
-                0.0;
-                if heatmap {
-                    t * s.grip_bins()
-                } else {
-                    t * s.layout.dim()
-                }
-            ],
-            top: Box::new(TopK::new()),
-        }
+        Scratch::default()
     }
 
     /// Runs the head on one observation's features (`feature_shape()`, row-major).
@@ -135,50 +75,22 @@ impl Policy {
         features: &[f32],
         scratch: &mut Scratch,
     ) -> actionmap_core::Result<Inference> {
-        // A Head borrows the parameters, so it is rebuilt per call: a spec check and a table of
-        // a few dozen tensor offsets, nothing next to the forward pass.
-        let head = Head::new(self.spec.clone(), &self.params)?;
-        let s = &self.spec;
-        let (t, dim) = (s.chunk(), s.layout.dim());
-        let mut inference = Inference {
-            actions: Vec::with_capacity(t * dim),
-            translation: Vec::new(),
-            rotation: Vec::new(),
-            p_close: Vec::new(),
-        };
-        let Scratch {
-            forward,
-            trans,
-            rot,
-            out,
-            top,
-        } = scratch;
-        match s.kind {
-            HeadKind::Heatmap => {
-                let logits = LogitsMut {
-                    trans: trans.as_mut_slice(),
-                    rot: rot.as_mut_slice(),
-                    grip: out.as_mut_slice(),
-                };
-                head.forward(features, forward, logits)?;
-                for slot in ChunkLogits::new(s, trans, rot, out)?.iter() {
-                    let action = s.decode_action(&self.decoder, slot, top)?;
-                    inference.actions.extend_from_slice(action.as_slice());
-                    let c = s.slot_confidence(&self.decoder, slot, top)?;
-                    inference.translation.push(c.trans);
-                    inference.rotation.extend(c.rot);
-                    inference.p_close.extend(action.gripper.map(|g| g.p_close));
-                }
-            }
-            HeadKind::Regression => {
-                head.forward_regression(features, forward, out)?;
-                for row in out.chunks_exact(dim) {
-                    let action = s.decode_regression(row)?;
-                    inference.actions.extend_from_slice(action.as_slice());
-                    inference.p_close.extend(action.gripper.map(|g| g.p_close));
-                }
-            }
-        }
-        Ok(inference)
+        let mut out = self.infer_batch(features, 1, scratch)?;
+        out.pop().ok_or(actionmap_core::Error::Length {
+            what: actionmap_core::error::What::Output,
+            expected: 1,
+            actual: 0,
+        })
+    }
+
+    /// Runs the head on `observations` observations' features, one after the other, in one
+    /// forward pass (each weight matrix read once for all): one [`Inference`] per observation.
+    pub fn infer_batch(
+        &self,
+        features: &[f32],
+        observations: usize,
+        scratch: &mut Scratch,
+    ) -> actionmap_core::Result<Vec<Inference>> {
+        self.engine.infer(features, observations, &mut scratch.ws)
     }
 }

@@ -3,9 +3,8 @@
 //!
 //! hyper parses the HTTP side, so a health probe needs no websocket headers (openpi answers
 //! `/healthz` the same way); hyper-tungstenite upgrades the rest to tokio-tungstenite streams.
-//! Each session answers its requests in order, and runs each request's decoding, inference and
-//! encoding on tokio's blocking pool with buffers it owns, so the reactor only moves bytes and
-//! clients progress in parallel.
+//! Each session answers its requests in order; their inference runs on one inference thread,
+//! which batches the requests of concurrent sessions that arrive together (`batch`).
 
 use std::convert::Infallible;
 use std::future::Future;
@@ -27,9 +26,10 @@ use hyper_tungstenite::{HyperWebsocket, HyperWebsocketStream};
 use hyper_util::rt::TokioIo;
 use tokio::net::{TcpListener, TcpStream, ToSocketAddrs};
 
+use crate::batch::Batcher;
 use crate::error::{RequestError, ServeError};
 use crate::message::{self, Timing};
-use crate::policy::{Policy, Scratch};
+use crate::policy::Policy;
 use crate::protocol;
 
 /// Default `--max-message-bytes`: 16 MiB.
@@ -67,6 +67,7 @@ struct Shared {
     policy: Policy,
     config: Config,
     metadata: Bytes,
+    batcher: Batcher,
 }
 
 /// A bound policy server, not yet accepting.
@@ -85,10 +86,12 @@ impl Server {
     ) -> io::Result<Server> {
         let listener = TcpListener::bind(addr).await?;
         let metadata = Bytes::from(protocol::encode(&message::metadata(&policy, &config)));
+        let batcher = Batcher::start(policy.clone())?;
         let shared = Arc::new(Shared {
             policy,
             config,
             metadata,
+            batcher,
         });
         Ok(Server { listener, shared })
     }
@@ -240,7 +243,6 @@ async fn session(websocket: HyperWebsocket, shared: Arc<Shared>) {
     {
         return;
     }
-    let mut scratch = shared.policy.scratch();
     let mut prev_total_ms = None;
     while let Some(received) = ws.next().await {
         let arrived = Instant::now();
@@ -277,16 +279,10 @@ async fn session(websocket: HyperWebsocket, shared: Arc<Shared>) {
                 limit,
             })
         } else {
-            let job = Arc::clone(&shared);
-            let work = tokio::task::spawn_blocking(move || {
-                let reply = respond(&job, &bytes, &mut scratch, prev_total_ms);
-                (scratch, reply)
-            });
-            // A panic in inference ends this session only.
-            let Ok((back, reply)) = work.await else {
+            // A panic in inference (the inference thread gone) ends the session.
+            let Some(reply) = respond(&shared, &bytes, prev_total_ms).await else {
                 return;
             };
-            scratch = back;
             reply
         };
         let answered = match reply {
@@ -301,22 +297,27 @@ async fn session(websocket: HyperWebsocket, shared: Arc<Shared>) {
     }
 }
 
-/// Decodes one observation, runs the policy and encodes the reply.
-fn respond(
+/// Decodes one observation, runs it through the batcher and encodes the reply; `None` if the
+/// inference thread is gone.
+async fn respond(
     shared: &Shared,
     bytes: &[u8],
-    scratch: &mut Scratch,
     prev_total_ms: Option<f64>,
-) -> Result<Bytes, RequestError> {
-    let features = message::features(bytes, &shared.config.obs_key, &shared.policy)?;
-    let start = Instant::now();
-    let inference = shared.policy.infer(&features, scratch)?;
+) -> Option<Result<Bytes, RequestError>> {
+    let features = match message::features(bytes, &shared.config.obs_key, &shared.policy) {
+        Ok(f) => f,
+        Err(e) => return Some(Err(e)),
+    };
+    let answer = match shared.batcher.infer(features).await? {
+        Ok(a) => a,
+        Err(e) => return Some(Err(e.into())),
+    };
     let timing = Timing {
-        infer_ms: millis(start.elapsed()),
+        infer_ms: answer.infer_ms,
         prev_total_ms,
     };
-    let reply = message::reply(&inference, &shared.policy, &timing);
-    Ok(Bytes::from(protocol::encode(&reply)))
+    let reply = message::reply(&answer.inference, &shared.policy, &timing);
+    Some(Ok(Bytes::from(protocol::encode(&reply))))
 }
 
 /// Sends `error` as a text frame, which openpi's client raises as an exception.

@@ -1,10 +1,16 @@
 //! Evaluation: validation loss, per-axis error in robot units, gripper accuracy, and every
 //! decoder of the paper's ablation on the same logits.
+//!
+//! The forward passes and decodes are `actionmap-infer`'s (the head as matrix products, every
+//! slot decoded in parallel on the CPU's kernels), the server's very path; only the loss is the
+//! trainer's own.
 
 use actionmap_core::spec::HeadKind;
-use actionmap_core::{Decoder, TopK, ABLATION};
+use actionmap_core::{ChunkLogits, Decoder, Head, HeadSpec, ABLATION};
 use actionmap_host::{tensors, Dataset};
-use rayon::prelude::*;
+use actionmap_infer::decode::decode_slots;
+use actionmap_infer::engine::rayon_par;
+use actionmap_infer::{forward, Dispatch, Workspace};
 use serde::Serialize;
 
 use crate::batch::gather;
@@ -48,45 +54,38 @@ pub fn predict(
     decoder: &Decoder,
     batch: usize,
 ) -> Result<Vec<f32>, TrainError> {
-    let s = &model.spec;
-    let dim = s.layout.dim();
-    let mut out = Vec::with_capacity(idx.len() * ds.t * dim);
-    let mut cache = Cache::default();
-    for chunk in idx.chunks(batch.max(1)) {
-        let g = gather(ds, chunk);
-        model.forward(&g.batch(), &mut cache);
-        out.extend(decode_rows(model, &cache, g.rows, decoder)?);
-    }
-    Ok(out)
+    Ok(predict_with_logits(model, ds, idx, decoder, batch, false)?.0)
 }
 
-/// Like [`predict`], also returning the raw outputs: translation, rotation and gripper logits
-/// (the regression output in the last for an L1 head), `[rows, bins]` each.
+/// Like [`predict`], with `keep_logits` also returning the raw outputs: translation, rotation
+/// and gripper logits (the regression output in the last for an L1 head), `[rows, bins]` each.
 pub fn predict_with_logits(
     model: &Model,
     ds: &Dataset,
     idx: &[usize],
     decoder: &Decoder,
     batch: usize,
+    keep_logits: bool,
 ) -> Result<Logits, TrainError> {
     let (mut actions, mut lt, mut lr, mut lg) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    let mut cache = Cache::default();
-    let s = &model.spec;
+    let head = Head::new(model.spec.clone(), &model.params)?;
+    let mut ws = Workspace::default();
     for chunk in idx.chunks(batch.max(1)) {
         let g = gather(ds, chunk);
-        model.forward(&g.batch(), &mut cache);
-        actions.extend(decode_rows(model, &cache, g.rows, decoder)?);
-        // A regression head has no heatmaps (its `lt` / `lr` are empty).
-        if s.kind == HeadKind::Heatmap {
-            lt.extend_from_slice(&cache.lt[..g.rows * s.trans_bins()]);
-            lr.extend_from_slice(&cache.lr[..g.rows * s.rot_bins()]);
+        forward(&head, &g.features, chunk.len(), &mut ws, rayon_par())?;
+        actions.extend(decode_outputs(&head, &ws, decoder)?);
+        if keep_logits {
+            match model.spec.kind {
+                HeadKind::Heatmap => {
+                    let (t, r, gr) = ws.outputs();
+                    lt.extend_from_slice(t);
+                    lr.extend_from_slice(r);
+                    lg.extend_from_slice(gr);
+                }
+                // A regression head has no heatmaps (its `lt` / `lr` stay empty).
+                HeadKind::Regression => lg.extend_from_slice(ws.regression()),
+            }
         }
-        let ng = if s.kind == HeadKind::Heatmap {
-            s.grip_bins()
-        } else {
-            s.layout.dim()
-        };
-        lg.extend_from_slice(&cache.lg[..g.rows * ng]);
     }
     Ok((actions, lt, lr, lg))
 }
@@ -117,8 +116,8 @@ pub fn decode_file(
     };
     let lr = read("rotation", s.rot_bins())?;
     let lg = read("gripper", s.grip_bins())?;
-    let cache = Cache::from_logits(lt, lr, lg);
-    Ok((decode_rows(model, &cache, rows, decoder)?, rows))
+    let logits = ChunkLogits::new(s, &lt, &lr, &lg)?;
+    Ok((decode_heatmaps(s, &logits, decoder)?, rows))
 }
 
 /// Decodes the forward outputs in `cache` (`rows` slots) to robot units.
@@ -129,28 +128,45 @@ pub fn decode_rows(
     decoder: &Decoder,
 ) -> Result<Vec<f32>, TrainError> {
     let s = &model.spec;
-    let dim = s.layout.dim();
-    let per_row: Vec<Result<Vec<f32>, actionmap_core::Error>> = match s.kind {
-        HeadKind::Heatmap => {
-            let slots: Vec<_> = cache.logits(s, rows)?.iter().collect();
-            slots
-                .into_par_iter()
-                .map_init(
-                    || Box::new(TopK::<1024, 4096>::new()),
-                    |top, slot| Ok(s.decode_action(decoder, slot, top)?.as_slice().to_vec()),
-                )
-                .collect()
-        }
-        HeadKind::Regression => cache.lg[..rows * dim]
-            .par_chunks(dim)
-            .map(|row| Ok(s.decode_regression(row)?.as_slice().to_vec()))
-            .collect(),
-    };
-    let mut out = Vec::with_capacity(rows * dim);
-    for r in per_row {
-        out.extend(r?);
+    match s.kind {
+        HeadKind::Heatmap => decode_heatmaps(s, &cache.logits(s, rows)?, decoder),
+        HeadKind::Regression => decode_regression(s, &cache.lg[..rows * s.layout.dim()]),
     }
-    Ok(out)
+}
+
+/// Decodes the outputs of the last forward pass in `ws` to robot units.
+fn decode_outputs(
+    head: &Head<'_>,
+    ws: &Workspace,
+    decoder: &Decoder,
+) -> Result<Vec<f32>, TrainError> {
+    let s = head.spec();
+    match s.kind {
+        HeadKind::Heatmap => decode_heatmaps(s, &ws.logits(head)?, decoder),
+        HeadKind::Regression => decode_regression(s, ws.regression()),
+    }
+}
+
+/// Every slot of `logits` decoded with `decoder`, `[slots, D]`, in parallel.
+fn decode_heatmaps(
+    s: &HeadSpec,
+    logits: &ChunkLogits<'_>,
+    decoder: &Decoder,
+) -> Result<Vec<f32>, TrainError> {
+    let decoded = decode_slots(s, decoder, None, logits, Dispatch::detect())?;
+    Ok(decoded
+        .iter()
+        .flat_map(|(a, _)| a.as_slice().iter().copied())
+        .collect())
+}
+
+/// A regression head's normalized outputs `[rows, D]` to robot units.
+fn decode_regression(s: &HeadSpec, out: &[f32]) -> Result<Vec<f32>, TrainError> {
+    let mut actions = Vec::with_capacity(out.len());
+    for row in out.chunks_exact(s.layout.dim()) {
+        actions.extend_from_slice(s.decode_regression(row)?.as_slice());
+    }
+    Ok(actions)
 }
 
 fn mae(pred: &[f32], truth: &[f32], dim: usize) -> Vec<f64> {
@@ -220,13 +236,23 @@ pub fn evaluate(
     };
     // One forward pass per batch serves every decoder and the loss.
     let mut preds = vec![Vec::with_capacity(truth.len()); decoders.len()];
-    let (mut cache, mut loss_sum, mut rows_seen) = (Cache::default(), 0.0f64, 0usize);
+    let head = Head::new(model.spec.clone(), &model.params)?;
+    let (mut ws, mut loss_sum, mut rows_seen) = (Workspace::default(), 0.0f64, 0usize);
     for chunk in idx.chunks(batch.max(1)) {
         let g = gather(ds, chunk);
-        model.forward(&g.batch(), &mut cache);
+        forward(&head, &g.features, chunk.len(), &mut ws, rayon_par())?;
         for (d, pred) in decoders.iter().zip(preds.iter_mut()) {
-            pred.extend(decode_rows(model, &cache, g.rows, d)?);
+            pred.extend(decode_outputs(&head, &ws, d)?);
         }
+        // The loss turns the logits into their gradients in place: it takes them. An absent
+        // branch keeps one dummy logit per row, so the loss's rows zip uniformly.
+        let (lt, lr, lg) = ws.take_outputs();
+        let pad = |v: Vec<f32>, bins: usize| if bins == 0 { vec![0.0; g.rows] } else { v };
+        let (lr, lg) = match s.kind {
+            HeadKind::Heatmap => (pad(lr, s.rot_bins()), pad(lg, s.grip_bins())),
+            HeadKind::Regression => (lr, lg),
+        };
+        let mut cache = Cache::from_logits(lt, lr, lg);
         loss_sum += model.output_grad(&g.batch(), &mut cache)?.total() * g.rows as f64;
         rows_seen += g.rows;
     }
