@@ -3,6 +3,9 @@
     python latency.py [--obs-key state] [--requests N] [--rounds R] [--seconds S]
                       [--clients 1,4] [--check-p50 NAME=MS] [--check-ratio NAME/PEER=X] NAME=PORT...
 
+Before timing, every `--check-ratio` pair is sent the same 16 observations and must answer the
+same actions (1e-4) and confidences (1e-3): a peer that computes something else is no peer.
+
 Per server and client count (1, then 4 at once), with float64 observations shaped as the
 server's metadata says: the client's round trip (`WebsocketClientPolicy.infer`, msgpack packing
 and unpacking included), the server's own `infer_ms` and its `prev_total_ms` (message arrival to
@@ -52,6 +55,22 @@ def shape_of(port):
     return tuple(meta["features_shape"])
 
 
+def same_answers(ours, peer, key, shape):
+    """The largest differences of actions and confidences between two servers' replies."""
+    rng = np.random.default_rng(7)
+    a = websocket_client_policy.WebsocketClientPolicy("127.0.0.1", ours)
+    b = websocket_client_policy.WebsocketClientPolicy("127.0.0.1", peer)
+    worst_a, worst_c = 0.0, 0.0
+    for _ in range(16):
+        obs = {key: rng.uniform(-1, 1, size=shape)}
+        x, y = a.infer(obs), b.infer(obs)
+        worst_a = max(worst_a, float(np.abs(x["actions"] - y["actions"]).max()))
+        for branch, fields in x["confidence"].items():
+            for field, v in fields.items():
+                worst_c = max(worst_c, float(np.abs(v - y["confidence"][branch][field]).max()))
+    return worst_a, worst_c
+
+
 def one_round(port, key, shape, clients, requests, seconds, seed):
     with concurrent.futures.ThreadPoolExecutor(clients) as pool:
         parts = [
@@ -77,6 +96,15 @@ def main():
     shapes = {name: shape_of(port) for name, port in servers}
     clients = [int(c) for c in a.clients.split(",")]
     per_round = max(1, a.requests // a.rounds)
+    ports = dict(servers)
+    for spec in a.check_ratio:
+        ours, peer = spec.split("=")[0].split("/")
+        da, dc = same_answers(ports[ours], ports[peer], a.obs_key, shapes[ours])
+        print(f"{ours} vs {peer} on the same 16 observations: actions differ by at most "
+              f"{da:.1e}, confidences by {dc:.1e}", file=sys.stderr)
+        if da > 1e-4 or dc > 1e-3:
+            sys.exit(f"{peer} does not answer what {ours} answers (actions {da:.1e}, "
+                     f"confidences {dc:.1e})")
     got = {}
     for c in clients:
         for r in range(a.rounds):

@@ -84,11 +84,11 @@ class HeatmapHead(nn.Module):
                                           nn.Linear(spec["rot_hidden"], nr))
         self.grip_head = nn.Linear(d, spec["grip_bins"]) if spec["grip_bins"] else None
         if not self.per_slot:
-            self.slot_embed = nn.Parameter(torch.zeros(self.chunk, h))
+            self.slot_embed = nn.Embedding(self.chunk, h)
 
     def forward(self, features):
         """features [H] (per observation) or [T, H] (per slot) -> logits [T, bins] per branch."""
-        x = features if self.per_slot else features.unsqueeze(0) + self.slot_embed
+        x = features if self.per_slot else features.unsqueeze(0) + self.slot_embed.weight
         x = self.trunk(x)
         rot = self.rot_head(x) if self.rot_head is not None else None
         grip = self.grip_head(x) if self.grip_head is not None else None
@@ -140,7 +140,7 @@ class Policy:
         self.model = HeatmapHead(self.spec).eval()
         self.model.load_state_dict(state, strict=True)
         s = self.spec
-        self.layout = s["layout"]
+        self.dims = s["layout"]
         self.k, self.temperature = decoder_of(s["decoder"])
         self.trans_axes = axes_of(s["trans_grid"])
         self.rot_axes = axes_of(s["rot_grid"]) if s.get("rot_grid") else None
@@ -159,7 +159,7 @@ class Policy:
         x = torch.from_numpy(np.asarray(features, dtype=np.float32))
         lt, lr, lg = self.model(x)
         t = lt.shape[0]
-        dims = layout_dims(self.layout)
+        dims = self.dims
         actions = torch.zeros(t, dims["dim"])
         conf = {}
         p, values = decode(lt, self.trans_centers, self.trans_axes, self.k, self.temperature)
@@ -168,7 +168,7 @@ class Policy:
         conf["translation"] = {"peak_mass": peak.numpy(), "entropy": entropy.numpy()}
         if lr is not None:
             p, values = decode(lr, self.rot_centers, self.rot_axes, self.k, self.temperature)
-            if dims["rot"]:
+            if dims.get("rot"):
                 actions[:, dims["rot"]] = self.denormalize(p, dims["rot"])
             peak, entropy = confidence(lr, values)
             conf["rotation"] = {"peak_mass": peak.numpy(), "entropy": entropy.numpy()}
@@ -182,27 +182,11 @@ class Policy:
         return {"actions": actions.numpy(), "confidence": conf}
 
 
-def decoder_of(text):
-    parts = text.split(":")
-    if parts[0] != "topk":
-        sys.exit(f"the PyTorch peer decodes topk:K:T only, not {text}")
-    return int(parts[1]), float(parts[2]) if len(parts) > 2 else 1.0
-
-
-def layout_dims(layout):
-    d, out = 0, {"trans": [], "rot": [], "grip": None}
-    for group in layout.split():
-        if group == "xyz":
-            out["trans"] = [d, d + 1, d + 2]
-            d += 3
-        elif group == "rpy":
-            out["rot"] = [d, d + 1, d + 2]
-            d += 3
-        else:
-            out["grip"] = d
-            d += 1
-    out["dim"] = d
-    return out
+def decoder_of(decoder):
+    """k and temperature of the spec's decoder (serde's `{"TopK": {...}}`)."""
+    if "TopK" not in decoder:
+        sys.exit(f"the PyTorch peer decodes top-k soft-argmax only, not {decoder}")
+    return int(decoder["TopK"]["k"]), float(decoder["TopK"]["temperature"])
 
 
 async def main():
@@ -215,10 +199,10 @@ async def main():
     a = ap.parse_args()
     policy = Policy(a.state_dict, a.threads)
     policy.infer(np.zeros(policy.features_shape, dtype=np.float32))  # warm up
-    metadata = {"server": "torch-peer", "head": "heatmap", "layout": policy.layout,
+    metadata = {"server": "torch-peer", "head": "heatmap", "action_dim": policy.dims["dim"],
                 "action_horizon": policy.spec["chunk"], "obs_key": a.obs_key,
                 "features_shape": policy.features_shape,
-                "decoder": policy.spec["decoder"], "torch": torch.__version__}
+                "decoder": f"topk:{policy.k}:{policy.temperature}", "torch": torch.__version__}
 
     async def handler(ws):
         packer = Packer()

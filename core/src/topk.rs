@@ -198,30 +198,40 @@ impl<const K: usize, const M: usize> TopK<K, M> {
         }
         let end = (start + chunk).min(z.len());
         let logits = z.get(start..end).unwrap_or(&[]);
+        // Whole blocks, so that each screen is a fixed run of vector compares; only the last
+        // chunk of a grid whose size is not a multiple of 16 has a shorter tail.
+        let blocks = logits.chunks_exact(BLOCK);
+        let tail = blocks.remainder();
+        let tail_base = start + (logits.len() - tail.len());
         // The block holding the chunk's maximum goes first: the heap then fills with the
         // chunk's best logits whatever their order, and the other blocks mostly fail the screen.
-        let first = logits
-            .chunks(BLOCK)
-            .position(|b| b.iter().fold(false, |hit, &x| hit | (x == head.value)))
-            .unwrap_or(0);
-        let blocks = logits.chunks(BLOCK).enumerate();
-        let first_block = blocks.clone().nth(first);
-        for (b, block) in first_block
-            .into_iter()
-            .chain(blocks.filter(|&(b, _)| b != first))
-        {
-            let base = start + b * BLOCK;
-            // While the heap fills, a logit enters if it is >= floor; then only if it ranks
-            // before the worst entry.
-            let (bar, bar_index) = if self.len == k {
-                let w = self.worst();
-                (w.value, w.index)
-            } else {
-                (floor, u32::MAX)
-            };
-            if beats(block, base, bar, bar_index) {
-                self.offer_all(block, base, k, floor);
+        let first = blocks.clone().position(|b| holds(b, head.value));
+        match first.and_then(|f| blocks.clone().nth(f).map(|b| (f, b))) {
+            Some((f, b)) => self.screen(b, start + f * BLOCK, k, floor),
+            None => self.screen(tail, tail_base, k, floor),
+        }
+        for (b, block) in blocks.enumerate() {
+            if Some(b) != first {
+                self.screen(block, start + b * BLOCK, k, floor);
             }
+        }
+        if first.is_some() {
+            self.screen(tail, tail_base, k, floor);
+        }
+    }
+
+    /// Offers a block (its first logit at `base`) if any of its logits can enter the heap:
+    /// while the heap fills, one >= `floor`; then one that ranks before the worst entry.
+    #[inline(always)]
+    fn screen(&mut self, block: &[f32], base: usize, k: usize, floor: f32) {
+        let (bar, bar_index) = if self.len == k {
+            let w = self.worst();
+            (w.value, w.index)
+        } else {
+            (floor, u32::MAX)
+        };
+        if beats(block, base, bar, bar_index) {
+            self.offer_all(block, base, k, floor);
         }
     }
 
@@ -352,10 +362,16 @@ fn rank_streaming(cm: &[f32], order: &mut [u16], kk: usize) {
     }
 }
 
+/// Whether `value` is in `block` (one branch-free, vectorized pass).
+#[inline(always)]
+fn holds(block: &[f32], value: f32) -> bool {
+    block.iter().fold(false, |hit, &x| hit | (x == value))
+}
+
 /// Whether any of `values`, the first at index `base`, ranks before `(bar, bar_index)`: is
 /// larger, or equal at a lower index (every index of the block is >= base). One branch-free,
 /// vectorized pass.
-#[inline]
+#[inline(always)]
 fn beats(values: &[f32], base: usize, bar: f32, bar_index: u32) -> bool {
     let ties = base < bar_index as usize;
     values
