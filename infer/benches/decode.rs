@@ -112,11 +112,12 @@ fn bench_actions(c: &mut Criterion) {
         }
         g.finish();
     }
+    let random = Case::new(Ordering::Random);
     let mut maxima = vec![0.0f32; logits::TRANS_BINS / 256];
     let mut g = c.benchmark_group("read_once");
     for (name, slots) in [("action", 1), ("chunk8", CHUNK)] {
         g.bench_function(name, |b| {
-            b.iter(|| read_once(black_box(&cases[0]), slots, &dispatch, &mut maxima))
+            b.iter(|| read_once(black_box(&random), slots, &dispatch, &mut maxima))
         });
     }
     g.finish();
@@ -126,7 +127,7 @@ fn bench_actions(c: &mut Criterion) {
             spec.decode_slot(
                 &spec.decoder,
                 Exp::Fast,
-                slot(black_box(&cases[0]), 0),
+                slot(black_box(&random), 0),
                 &mut scratch,
                 &dispatch,
             )

@@ -1,4 +1,9 @@
-#![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing)]
+#![allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::indexing_slicing,
+    clippy::panic
+)]
 //! The batcher: concurrent requests, batched or not, get the answers of one-at-a-time inference
 //! (to 1e-5: a batch's products may add in another order), and a bad request in a batch fails
 //! alone.

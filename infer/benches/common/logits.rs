@@ -101,7 +101,7 @@ pub fn fill(ordering: Ordering, seed: u64, shape: [usize; 3], out: &mut [f32]) {
         }
         Ordering::Equal => out.iter_mut().for_each(|z| *z = 0.5),
         Ordering::Noise => {
-            let mut rng = Rng::new(seed ^ 0x6e6f_6973_65);
+            let mut rng = Rng::new(seed ^ 0x006e_6f69_7365);
             out.iter_mut().for_each(|z| *z = rng.normal());
         }
     }
