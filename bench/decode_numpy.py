@@ -58,6 +58,16 @@ def median_seconds(fn, budget):
     return statistics.median(t / number for t in timer.repeat(repeat=repeat, number=number))
 
 
+def finish(results, worst, out, who):
+    """Writes the medians to `out` and fails if `who` decoded the logits unlike the crate."""
+    results["max_abs_diff_vs_rust"] = worst
+    if out:
+        with open(out, "w") as f:
+            json.dump(results, f, indent=1)
+    if worst > 1e-4:
+        sys.exit(f"{who} and Rust decode the same logits differently (max abs diff {worst:.2e})")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("logits_dir")
@@ -110,12 +120,7 @@ def main():
             f"  max |numpy - rust| {err:.2e}",
             flush=True,
         )
-    results["max_abs_diff_vs_rust"] = worst
-    if args.out:
-        with open(args.out, "w") as f:
-            json.dump(results, f, indent=1)
-    if worst > 1e-4:
-        sys.exit(f"numpy and Rust decode the same logits differently (max abs diff {worst:.2e})")
+    finish(results, worst, args.out, "numpy")
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ import sys
 import numpy as np
 import torch
 
-from decode_numpy import median_seconds
+from decode_numpy import finish, median_seconds
 
 
 def centers(shape, lo, hi):
@@ -92,12 +92,7 @@ def main():
             }
             print(f"torch {case:>10}: action {action * 1e6:9.1f} us  chunk8 {chunk_t * 1e6:9.1f} us"
                   f"  max |torch - rust| {err:.2e}", flush=True)
-    results["max_abs_diff_vs_rust"] = worst
-    if args.out:
-        with open(args.out, "w") as f:
-            json.dump(results, f, indent=1)
-    if worst > 1e-4:
-        sys.exit(f"PyTorch and Rust decode the same logits differently (max abs diff {worst:.2e})")
+    finish(results, worst, args.out, "PyTorch")
 
 
 if __name__ == "__main__":

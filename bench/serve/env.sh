@@ -5,6 +5,7 @@
 #   serve_start HEAD ARGS  starts `trainer serve HEAD --port 0 ARGS` and waits for its
 #                        `serving ... on ws://HOST:PORT` line; sets SERVE_PID and SERVE_PORT
 #   serve_stop           SIGTERM to that server; fails unless it exits 0
+#   wait_listening PID LOG WHAT  waits for a server's `serving ... on ws://HOST:PORT` line
 # Environment: PYTHON (interpreter for the venv, default python3.11), SERVE_VENV (default
 # target/serve-venv), CARGO_TARGET_DIR as usual.
 
@@ -47,6 +48,24 @@ serve_head() {
     "$trainer" fit "$features" -o "$out" --quiet --eval-every 0 --checkpoint-every 0 "$@" >/dev/null
 }
 
+# wait_listening PID LOG WHAT: waits until LOG has the `serving ... on ws://HOST:PORT` line of
+# process PID (sets LISTEN_PORT); fails if PID exits first or after 60 s.
+wait_listening() {
+    local pid="$1" log="$2" what="$3"
+    for _ in $(seq 600); do
+        LISTEN_PORT="$(sed -n 's/^serving .* on ws:\/\/.*:\([0-9][0-9]*\)$/\1/p' "$log")"
+        [ -n "$LISTEN_PORT" ] && return 0
+        if ! kill -0 "$pid" 2>/dev/null; then
+            echo "$what exited before listening:" >&2
+            cat "$log" >&2
+            return 1
+        fi
+        sleep 0.1
+    done
+    echo "$what did not report listening within 60 s" >&2
+    return 1
+}
+
 serve_start() {
     local head="$1" log
     shift
@@ -55,18 +74,8 @@ serve_start() {
     : >"$log"
     "$trainer" serve "$head" --port 0 "$@" 2>"$log" &
     SERVE_PID=$!
-    for _ in $(seq 300); do
-        SERVE_PORT="$(sed -n 's/^serving .* on ws:\/\/.*:\([0-9][0-9]*\)$/\1/p' "$log")"
-        [ -n "$SERVE_PORT" ] && return 0
-        if ! kill -0 "$SERVE_PID" 2>/dev/null; then
-            echo "server for $head exited before listening:" >&2
-            cat "$log" >&2
-            return 1
-        fi
-        sleep 0.1
-    done
-    echo "server for $head did not report listening within 30 s" >&2
-    return 1
+    wait_listening "$SERVE_PID" "$log" "server for $head"
+    SERVE_PORT="$LISTEN_PORT"
 }
 
 serve_stop() {

@@ -48,7 +48,7 @@ SERVE_PID=""
 
 # The PyTorch peers, on the same exported weights.
 torch_start() {
-    local head="$1" log state port
+    local head="$1" log state
     state="${head%.amap}.torch.safetensors"
     log="${head%.amap}.torch.log"
     "$trainer" export "$head" --format torch -o "$state" >/dev/null
@@ -58,21 +58,8 @@ torch_start() {
     "$torch_py" "$root/bench/serve/torch_server.py" "$state" --obs-key state \
         ${threads[@]+"${threads[@]}"} 2>"$log" &
     pids+=("$!")
-    for _ in $(seq 600); do
-        port="$(sed -n 's/^serving .* on ws:\/\/.*:\([0-9][0-9]*\)$/\1/p' "$log")"
-        if [ -n "$port" ]; then
-            TORCH_PORT="$port"
-            return 0
-        fi
-        if ! kill -0 "${pids[-1]}" 2>/dev/null; then
-            echo "PyTorch peer for $head exited before listening:" >&2
-            cat "$log" >&2
-            return 1
-        fi
-        sleep 0.1
-    done
-    echo "PyTorch peer for $head did not report listening within 60 s" >&2
-    return 1
+    wait_listening "$!" "$log" "PyTorch peer for $head"
+    TORCH_PORT="$LISTEN_PORT"
 }
 for name in bench libero; do
     torch_start "$work/latency-$name.amap"
