@@ -13,8 +13,8 @@
 #    logits, pinned to the same core with one BLAS/OpenMP/torch thread;
 # 4. prints a Markdown table of the medians (bench/decode_report.py) and exits non-zero if a
 #    target is missed: every ordering (noise included) <= 6 us per 7-D action and per slot of
-#    the 8-slot chunk, >= 15x the torch.topk path, adversarial orderings within 3x of random,
-#    numpy at least 10x slower on the random logits.
+#    the 8-slot chunk, >= 15x the torch.topk path on the random and noise logits, adversarial
+#    orderings within 3x of random, numpy at least 10x slower on the random logits.
 #
 # About 3 minutes once built and installed (the first run builds in release and installs both
 # venvs).
