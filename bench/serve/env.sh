@@ -1,9 +1,11 @@
 # Shared by bench/serve/interop.sh and bench/serve/latency.sh (sourced, not run):
 #   serve_setup          builds the trainer (release) and the pinned venv target/serve-venv
-#   serve_head OUT ARGS  writes a features file and fits a head on it (ARGS go to `trainer fit`)
+#   serve_head OUT [--per-slot] [--layout L] ARGS  writes a features file and fits a head on it
+#                        (ARGS go to `trainer fit`)
 #   serve_start HEAD ARGS  starts `trainer serve HEAD --port 0 ARGS` and waits for its
 #                        `serving ... on ws://HOST:PORT` line; sets SERVE_PID and SERVE_PORT
 #   serve_stop           SIGTERM to that server; fails unless it exits 0
+#   wait_listening PID LOG WHAT  waits for a server's `serving ... on ws://HOST:PORT` line
 # Environment: PYTHON (interpreter for the venv, default python3.11), SERVE_VENV (default
 # target/serve-venv), CARGO_TARGET_DIR as usual.
 
@@ -29,7 +31,7 @@ serve_setup() {
     "$py" -m pip install --quiet --disable-pip-version-check -r "$root/bench/serve/requirements.txt"
 }
 
-# serve_head OUT.amap [--per-slot] [trainer fit flags...]
+# serve_head OUT.amap [--per-slot] [--layout LAYOUT] [trainer fit flags...]
 serve_head() {
     local out="$1" shape=()
     shift
@@ -37,9 +39,31 @@ serve_head() {
         shape=(--per-slot)
         shift
     fi
+    if [ "${1:-}" = "--layout" ]; then
+        shape+=(--layout "$2")
+        shift 2
+    fi
     local features="${out%.amap}.features.safetensors"
     "$py" "$root/bench/serve/make_features.py" "$features" ${shape[@]+"${shape[@]}"}
     "$trainer" fit "$features" -o "$out" --quiet --eval-every 0 --checkpoint-every 0 "$@" >/dev/null
+}
+
+# wait_listening PID LOG WHAT: waits until LOG has the `serving ... on ws://HOST:PORT` line of
+# process PID (sets LISTEN_PORT); fails if PID exits first or after 60 s.
+wait_listening() {
+    local pid="$1" log="$2" what="$3"
+    for _ in $(seq 600); do
+        LISTEN_PORT="$(sed -n 's/^serving .* on ws:\/\/.*:\([0-9][0-9]*\)$/\1/p' "$log")"
+        [ -n "$LISTEN_PORT" ] && return 0
+        if ! kill -0 "$pid" 2>/dev/null; then
+            echo "$what exited before listening:" >&2
+            cat "$log" >&2
+            return 1
+        fi
+        sleep 0.1
+    done
+    echo "$what did not report listening within 60 s" >&2
+    return 1
 }
 
 serve_start() {
@@ -50,18 +74,8 @@ serve_start() {
     : >"$log"
     "$trainer" serve "$head" --port 0 "$@" 2>"$log" &
     SERVE_PID=$!
-    for _ in $(seq 300); do
-        SERVE_PORT="$(sed -n 's/^serving .* on ws:\/\/.*:\([0-9][0-9]*\)$/\1/p' "$log")"
-        [ -n "$SERVE_PORT" ] && return 0
-        if ! kill -0 "$SERVE_PID" 2>/dev/null; then
-            echo "server for $head exited before listening:" >&2
-            cat "$log" >&2
-            return 1
-        fi
-        sleep 0.1
-    done
-    echo "server for $head did not report listening within 30 s" >&2
-    return 1
+    wait_listening "$SERVE_PID" "$log" "server for $head"
+    SERVE_PORT="$LISTEN_PORT"
 }
 
 serve_stop() {

@@ -1,7 +1,7 @@
 //! Allocation-free top-k selection with a bounded worst case, and hard argmax.
 //!
 //! One streaming pass computes the maximum of every chunk of 256 (or more) logits and checks that
-//! all are finite. The k-th largest chunk maximum is a lower bound on the k-th largest logit, so
+//! all are finite (a [`Kernels`] pass, the host's CPU-specific one if it passes one). The k-th largest chunk maximum is a lower bound on the k-th largest logit, so
 //! only the chunks ranked in the top k by their maximum (ties: lower chunk first) can hold a
 //! winner, and no logit below that bound can. The chunks are ranked in one screened pass over
 //! their maxima (a selection for k > 32), then visited best first, into a k-element min-heap: a
@@ -26,6 +26,7 @@
 use core::cmp::Ordering;
 
 use crate::error::{Error, Result, What};
+use crate::kernels::{Kernels, Portable};
 use crate::math;
 
 /// Default capacity of a [`TopK`]: the largest k of the paper's ablation is 1000.
@@ -98,6 +99,11 @@ impl<const K: usize, const M: usize> TopK<K, M> {
 
     /// The `k` largest logits of `z` (ties: lower index first), in no particular order.
     pub fn select(&mut self, z: &[f32], k: usize) -> Result<&[Cand]> {
+        self.select_with(z, k, &Portable)
+    }
+
+    /// [`TopK::select`] with `kernels` computing the chunk maxima (the same selection).
+    pub fn select_with(&mut self, z: &[f32], k: usize, kernels: &impl Kernels) -> Result<&[Cand]> {
         if k == 0 {
             return Err(Error::InvalidParameter {
                 name: "k",
@@ -111,14 +117,9 @@ impl<const K: usize, const M: usize> TopK<K, M> {
         let chunk = chunk_size(z.len(), M.min(usize::from(u16::MAX)));
         let n_chunks = z.len().div_ceil(chunk);
 
-        // Pass 1: every chunk's maximum, and a sum of all logits that is finite if they are.
-        let mut sums = math::SumProbe::default();
-        for (c, m) in z.chunks(chunk).zip(self.chunk_max.iter_mut()) {
-            let (cm, s) = math::max_and_sum(c);
-            *m = cm;
-            math::add_probe(&mut sums, &s);
-        }
-        if !math::all_finite(z, &sums) {
+        // Pass 1: every chunk's maximum, and whether every logit is finite.
+        let maxima = self.chunk_max.get_mut(..n_chunks).unwrap_or_default();
+        if !kernels.chunk_maxima(z, chunk, maxima) {
             return Err(math::first_non_finite(z, What::Logits));
         }
 
@@ -204,30 +205,40 @@ impl<const K: usize, const M: usize> TopK<K, M> {
         }
         let end = (start + chunk).min(z.len());
         let logits = z.get(start..end).unwrap_or(&[]);
+        // Whole blocks, so that each screen is a fixed run of vector compares; only the last
+        // chunk of a grid whose size is not a multiple of 16 has a shorter tail.
+        let blocks = logits.chunks_exact(BLOCK);
+        let tail = blocks.remainder();
+        let tail_base = start + (logits.len() - tail.len());
         // The block holding the chunk's maximum goes first: the heap then fills with the
         // chunk's best logits whatever their order, and the other blocks mostly fail the screen.
-        let first = logits
-            .chunks(BLOCK)
-            .position(|b| b.iter().fold(false, |hit, &x| hit | (x == head.value)))
-            .unwrap_or(0);
-        let blocks = logits.chunks(BLOCK).enumerate();
-        let first_block = blocks.clone().nth(first);
-        for (b, block) in first_block
-            .into_iter()
-            .chain(blocks.filter(|&(b, _)| b != first))
-        {
-            let base = start + b * BLOCK;
-            // While the heap fills, a logit enters if it is >= floor; then only if it ranks
-            // before the worst entry.
-            let (bar, bar_index) = if self.len == k {
-                let w = self.worst();
-                (w.value, w.index)
-            } else {
-                (floor, u32::MAX)
-            };
-            if beats(block, base, bar, bar_index) {
-                self.offer_all(block, base, k, floor);
+        let first = blocks.clone().position(|b| holds(b, head.value));
+        match first.and_then(|f| blocks.clone().nth(f).map(|b| (f, b))) {
+            Some((f, b)) => self.screen(b, start + f * BLOCK, k, floor),
+            None => self.screen(tail, tail_base, k, floor),
+        }
+        for (b, block) in blocks.enumerate() {
+            if Some(b) != first {
+                self.screen(block, start + b * BLOCK, k, floor);
             }
+        }
+        if first.is_some() {
+            self.screen(tail, tail_base, k, floor);
+        }
+    }
+
+    /// Offers a block (its first logit at `base`) if any of its logits can enter the heap:
+    /// while the heap fills, one >= `floor`; then one that ranks before the worst entry.
+    #[inline(always)]
+    fn screen(&mut self, block: &[f32], base: usize, k: usize, floor: f32) {
+        let (bar, bar_index) = if self.len == k {
+            let w = self.worst();
+            (w.value, w.index)
+        } else {
+            (floor, u32::MAX)
+        };
+        if beats(block, base, bar, bar_index) {
+            self.offer_all(block, base, k, floor);
         }
     }
 
@@ -358,10 +369,16 @@ fn rank_streaming(cm: &[f32], order: &mut [u16], kk: usize) {
     }
 }
 
+/// Whether `value` is in `block` (one branch-free, vectorized pass).
+#[inline(always)]
+fn holds(block: &[f32], value: f32) -> bool {
+    block.iter().fold(false, |hit, &x| hit | (x == value))
+}
+
 /// Whether any of `values`, the first at index `base`, ranks before `(bar, bar_index)`: is
 /// larger, or equal at a lower index (every index of the block is >= base). One branch-free,
 /// vectorized pass.
-#[inline]
+#[inline(always)]
 fn beats(values: &[f32], base: usize, bar: f32, bar_index: u32) -> bool {
     let ties = base < bar_index as usize;
     values

@@ -10,11 +10,11 @@
 //! `[T, H]` for a per-slot one, float32, float64 or float16.
 //!
 //! Modules: [`scan`] (a streaming msgpack reader), [`protocol`] (the msgpack-numpy codec),
-//! [`message`] (observation, reply, metadata), [`policy`] (head and decoder to actions, all math
-//! in `actionmap-core`), [`session`] (a connection's episode, for decoders that carry across
-//! chunks), [`server`] (connections), [`limits`] (connection cap, timeouts), [`auth`] (the
-//! optional API key),
-//! [`error`]. The `trainer serve` command is [`serve`] behind a CLI.
+//! [`message`] (observation, reply, metadata), [`policy`] (head and decoder to actions, through
+//! `actionmap-infer`), [`batch`] (concurrent requests as one forward pass), [`session`] (a
+//! connection's episode, for decoders that carry across chunks), [`server`] (connections),
+//! [`limits`] (connection cap, timeouts), [`auth`] (the optional API key), [`error`]. The
+//! `trainer serve` command is [`serve`] behind a CLI.
 //!
 //! ```
 //! use actionmap_core::HeadSpec;
@@ -33,6 +33,7 @@
 //! ```
 
 pub mod auth;
+pub mod batch;
 pub mod error;
 pub mod limits;
 pub mod message;

@@ -3,9 +3,9 @@
 //!
 //! hyper parses the HTTP side, so a health probe needs no websocket headers (openpi answers
 //! `/healthz` the same way); hyper-tungstenite upgrades the rest to tokio-tungstenite streams.
-//! Each session answers its requests in order, and runs each request's decoding, inference and
-//! encoding on tokio's blocking pool with buffers it owns, so the reactor only moves bytes and
-//! clients progress in parallel.
+//! Each session answers its requests in order; their inference runs on one inference thread,
+//! which batches the requests of concurrent sessions that arrive together (`batch`), so the
+//! reactor only moves bytes and parses observations in place.
 //!
 //! What a client may cost is bounded ([`Limits`]): at most `max_connections` are served at once
 //! (the next gets a websocket close, 1013, saying so, and as many again past that are dropped
@@ -34,10 +34,11 @@ use hyper_util::rt::TokioIo;
 use tokio::net::{TcpListener, TcpStream, ToSocketAddrs};
 
 use crate::auth::ApiKey;
+use crate::batch::Batcher;
 use crate::error::{RequestError, ServeError};
 use crate::limits::{Limits, Slot, Slots};
 use crate::message::{self, Timing};
-use crate::policy::{Policy, Scratch};
+use crate::policy::Policy;
 use crate::protocol;
 use crate::session::{self, Session, SessionConfig};
 
@@ -85,6 +86,7 @@ struct Shared {
     policy: Policy,
     config: Config,
     metadata: Bytes,
+    batcher: Batcher,
 }
 
 /// A bound policy server, not yet accepting.
@@ -113,10 +115,12 @@ impl Server {
         }
         let metadata = Bytes::from(protocol::encode(&metadata));
         let max = config.limits.max_connections;
+        let batcher = Batcher::start(policy.clone())?;
         let shared = Arc::new(Shared {
             policy,
             config,
             metadata,
+            batcher,
         });
         Ok(Server {
             listener,
@@ -324,8 +328,6 @@ async fn session(websocket: HyperWebsocket, shared: Arc<Shared>, admission: Admi
     if !matches!(sent, Ok(Ok(()))) {
         return;
     }
-    // The inference buffers, made on the first observation: an idle connection costs little.
-    let mut scratch: Option<Scratch> = None;
     let mut episode = Session::new();
     let mut prev_total_ms = None;
     loop {
@@ -378,18 +380,10 @@ async fn session(websocket: HyperWebsocket, shared: Arc<Shared>, admission: Admi
                 limit,
             })
         } else {
-            let job = Arc::clone(&shared);
-            let buffers = scratch.take();
-            let work = tokio::task::spawn_blocking(move || {
-                let mut buffers = buffers.unwrap_or_else(|| job.policy.scratch());
-                let reply = respond(&job, &bytes, &mut buffers, &mut episode, prev_total_ms);
-                (buffers, episode, reply)
-            });
-            // A panic in inference ends this session only.
-            let Ok((back, kept, reply)) = work.await else {
+            // A panic in inference (the inference thread gone) ends the session.
+            let Some(reply) = respond(&shared, &bytes, &mut episode, prev_total_ms).await else {
                 return;
             };
-            (scratch, episode) = (Some(back), kept);
             reply
         };
         let answered = match reply {
@@ -414,30 +408,38 @@ pub fn idle_reason(idle: Duration) -> String {
     )
 }
 
-/// Decodes one observation, runs the policy and encodes the reply.
-fn respond(
+/// Decodes one observation, runs it through the batcher (after the episode's previous chunk,
+/// for a decoder that carries) and encodes the reply; `None` if the inference thread is gone.
+async fn respond(
     shared: &Shared,
     bytes: &[u8],
-    scratch: &mut Scratch,
     episode: &mut Session,
     prev_total_ms: Option<f64>,
-) -> Result<Bytes, RequestError> {
-    let features = message::features(bytes, &shared.config.obs_key, &shared.policy)?;
-    let marks = if shared.policy.carries() {
-        session::marks(bytes, &shared.config.session)?
-    } else {
-        session::Marks::default()
+) -> Option<Result<Bytes, RequestError>> {
+    let parsed = message::features(bytes, &shared.config.obs_key, &shared.policy).and_then(|f| {
+        let marks = if shared.policy.carries() {
+            session::marks(bytes, &shared.config.session)?
+        } else {
+            session::Marks::default()
+        };
+        Ok((f, marks))
+    });
+    let (features, marks) = match parsed {
+        Ok(p) => p,
+        Err(e) => return Some(Err(e)),
     };
-    let start = Instant::now();
     let prev = episode.before(marks, &shared.config.session);
-    let (inference, carried) = shared.policy.infer_after(&features, scratch, prev)?;
-    episode.after(carried);
+    let answer = match shared.batcher.infer(features, prev).await? {
+        Ok(a) => a,
+        Err(e) => return Some(Err(e.into())),
+    };
+    episode.after(answer.carried);
     let timing = Timing {
-        infer_ms: millis(start.elapsed()),
+        infer_ms: answer.infer_ms,
         prev_total_ms,
     };
-    let reply = message::reply(&inference, &shared.policy, &timing);
-    Ok(Bytes::from(protocol::encode(&reply)))
+    let reply = message::reply(&answer.inference, &shared.policy, &timing);
+    Some(Ok(Bytes::from(protocol::encode(&reply))))
 }
 
 /// Sends `message`, unless the client takes longer than `timeout` to accept it.

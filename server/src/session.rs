@@ -154,9 +154,10 @@ impl Session {
         Session::default()
     }
 
-    /// For the observation marked `marks`: the previous chunk and how many of its actions
-    /// were executed, when they are known; forgets it on a new episode.
-    pub fn before(&mut self, marks: Marks, config: &SessionConfig) -> Option<(&Carried, usize)> {
+    /// For the observation marked `marks`: the previous chunk (moved out: the answer's chunk
+    /// replaces it, and a request that fails leaves the next to start afresh) and how many of
+    /// its actions were executed, when they are known; forgets it on a new episode.
+    pub fn before(&mut self, marks: Marks, config: &SessionConfig) -> Option<(Carried, usize)> {
         let offset = match (marks.step, self.prev_step) {
             (Some(now), Some(before)) if now > before => usize::try_from(now - before).ok(),
             (Some(_), _) => None,
@@ -167,12 +168,13 @@ impl Session {
             self.prev = None;
         }
         self.prev_step = marks.step;
-        Some((self.prev.as_ref()?, offset?))
+        let prev = self.prev.take()?;
+        Some((prev, offset?))
     }
 
-    /// Keeps `carried`, the chunk just sent.
-    pub fn after(&mut self, carried: Carried) {
-        self.prev = Some(carried);
+    /// Keeps `carried`, the chunk just sent (nothing for a decoder that does not carry).
+    pub fn after(&mut self, carried: Option<Carried>) {
+        self.prev = carried;
     }
 }
 

@@ -27,6 +27,7 @@ use crate::decode::Decoder;
 use crate::error::{Error, Result, What};
 use crate::grid::Grid3;
 use crate::gripper::Gripper;
+use crate::kernels::{Kernels, Portable};
 use crate::layout::MAX_DIM;
 use crate::logits::{ChunkLogits, SlotLogits};
 use crate::math;
@@ -226,7 +227,19 @@ impl HeadSpec {
         slot: SlotLogits<'_>,
         scratch: &mut TopK<K, M>,
     ) -> Result<Action> {
-        let (t, r) = self.branches(slot, |g, z| decoder.decode(g, z, scratch))?;
+        self.decode_action_with(decoder, slot, scratch, &Portable)
+    }
+
+    /// [`HeadSpec::decode_action`] with `kernels` for the top-k selection's pass (the same
+    /// action).
+    pub fn decode_action_with<const K: usize, const M: usize>(
+        &self,
+        decoder: &Decoder,
+        slot: SlotLogits<'_>,
+        scratch: &mut TopK<K, M>,
+        kernels: &impl Kernels,
+    ) -> Result<Action> {
+        let (t, r) = self.branches(slot, |g, z| decoder.decode_with(g, z, scratch, kernels))?;
         let gripper = self.read_gripper(slot.grip)?;
         Ok(self.assemble(t, r, gripper))
     }
@@ -334,7 +347,7 @@ impl HeadSpec {
 
     /// `f` on the translation heatmap and, when the head has rotation, on the rotation one;
     /// their errors name the branch.
-    fn branches<T>(
+    pub(crate) fn branches<T>(
         &self,
         slot: SlotLogits<'_>,
         mut f: impl FnMut(&Grid3, &[f32]) -> Result<T>,
@@ -348,7 +361,7 @@ impl HeadSpec {
     }
 
     /// The gripper readout of a slot, when the head has a gripper.
-    fn read_gripper(&self, grip: &[f32]) -> Result<Option<Gripper>> {
+    pub(crate) fn read_gripper(&self, grip: &[f32]) -> Result<Option<Gripper>> {
         if self.layout.grip().is_none() {
             return Ok(None);
         }
@@ -364,7 +377,12 @@ impl HeadSpec {
 
     /// An action in robot units from its normalized translation and rotation points and its
     /// gripper readout.
-    fn assemble(&self, trans: [f32; 3], rot: Option<[f32; 3]>, gripper: Option<Gripper>) -> Action {
+    pub(crate) fn assemble(
+        &self,
+        trans: [f32; 3],
+        rot: Option<[f32; 3]>,
+        gripper: Option<Gripper>,
+    ) -> Action {
         let mut values = [0.0; MAX_DIM];
         let mut put = |dims: [usize; 3], p: [f32; 3]| {
             for (&d, v) in dims.iter().zip(p) {
