@@ -213,6 +213,19 @@ impl Engine {
         Ok(out)
     }
 
+    /// [`Engine::infer`] on one observation's features.
+    pub fn infer_one(
+        &self,
+        features: &[f32],
+        ws: &mut Workspace,
+    ) -> actionmap_core::Result<Inference> {
+        self.infer(features, 1, ws)?.pop().ok_or(Error::Length {
+            what: What::Output,
+            expected: 1,
+            actual: 0,
+        })
+    }
+
     /// Whether the decoder continues the episode's previous chunk (a chain with a carry).
     pub fn carries(&self) -> bool {
         matches!(self.decoder(), Some(Decoder::Chain(c)) if c.carry != Carry::Off)
@@ -233,11 +246,7 @@ impl Engine {
             _ => Carry::Off,
         };
         if carry == Carry::Off {
-            let inference = self.infer(features, 1, ws)?.pop().ok_or(Error::Length {
-                what: What::Output,
-                expected: 1,
-                actual: 0,
-            })?;
+            let inference = self.infer_one(features, ws)?;
             let carried = Carried {
                 actions: inference.actions.clone(),
                 logits: None,

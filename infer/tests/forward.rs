@@ -143,6 +143,9 @@ fn engine_decodes_what_the_reference_path_decodes() {
                 "mean:5",
                 "argmax",
                 "softargmax:0.3",
+                "mode:64:0.3:1.0",
+                "chain:64:0.3:0.2:1.0",
+                "chain:16:0.3:0.2:1.0:carry",
             ]
             .iter()
             .map(|d| d.parse().unwrap())

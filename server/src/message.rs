@@ -28,14 +28,7 @@ const KEY_CHARS: usize = 64;
 /// `policy` takes; returns them row-major as f32. The message is walked once in place: only the
 /// features' array is built, whatever else it holds.
 pub fn features(bytes: &[u8], key: &str, policy: &Policy) -> Result<Vec<f32>, RequestError> {
-    let mut r = Reader::new(bytes);
-    let head = r.head()?;
-    let Head::Map(entries) = head else {
-        r.skip_contents(head, 0)?;
-        r.finish()?;
-        return Err(RequestError::NotMap(head.kind()));
-    };
-    let depth = r.enter(0)?;
+    let (mut r, entries, depth) = Reader::map(bytes)?;
     let mut found = None;
     let mut keys = KeyList::default();
     for _ in 0..entries {

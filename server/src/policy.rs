@@ -76,12 +76,7 @@ impl Policy {
         features: &[f32],
         scratch: &mut Scratch,
     ) -> actionmap_core::Result<Inference> {
-        let mut out = self.infer_batch(features, 1, scratch)?;
-        out.pop().ok_or(actionmap_core::Error::Length {
-            what: actionmap_core::error::What::Output,
-            expected: 1,
-            actual: 0,
-        })
+        self.engine.infer_one(features, &mut scratch.ws)
     }
 
     /// Runs the head on `observations` observations' features, one after the other, in one

@@ -72,6 +72,20 @@ impl<'a> Reader<'a> {
         Reader { bytes, pos: 0 }
     }
 
+    /// A reader inside the map that `bytes` holds, with its entry count and the nesting of its
+    /// values; a message that is not a map is refused as such once it is checked well-formed.
+    pub fn map(bytes: &'a [u8]) -> Result<(Reader<'a>, usize, usize), RequestError> {
+        let mut r = Reader::new(bytes);
+        let head = r.head()?;
+        let Head::Map(entries) = head else {
+            r.skip_contents(head, 0)?;
+            r.finish()?;
+            return Err(RequestError::NotMap(head.kind()));
+        };
+        let depth = r.enter(0)?;
+        Ok((r, entries, depth))
+    }
+
     fn malformed(&self, problem: &'static str) -> RequestError {
         RequestError::Malformed {
             offset: self.pos,

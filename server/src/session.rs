@@ -56,14 +56,7 @@ pub struct Marks {
 /// Reads the optional step and reset keys of the observation `bytes`, walking it in place
 /// (as `message::features` does: nothing is built, whatever the message holds).
 pub fn marks(bytes: &[u8], config: &SessionConfig) -> Result<Marks, RequestError> {
-    let mut r = Reader::new(bytes);
-    let head = r.head()?;
-    let Head::Map(entries) = head else {
-        r.skip_contents(head, 0)?;
-        r.finish()?;
-        return Err(RequestError::NotMap(head.kind()));
-    };
-    let depth = r.enter(0)?;
+    let (mut r, entries, depth) = Reader::map(bytes)?;
     let mut marks = Marks::default();
     for _ in 0..entries {
         let name = r.head()?;
