@@ -25,6 +25,7 @@ use crate::error::{Error, Result, What};
 use crate::grid::Grid3;
 use crate::kernels::{self, Kernels, Portable};
 use crate::math::{self, Exp, Lanes};
+use crate::mode::Modes;
 use crate::topk::{argmax, Cand, TopK};
 
 /// How sure a branch is of its decoded point, for a controller's safety monitor.
@@ -76,6 +77,26 @@ impl Decoder {
             *self,
             math::max_finite(z, What::Logits)?,
         ))
+    }
+
+    /// Starts a [`Confidence`] pass over `z` after a top-k selection `sel` of it (non-empty):
+    /// the selection's best logit is the maximum, and the selection proved every logit finite,
+    /// so the pass needs no pass of its own before [`ConfidencePass::advance`].
+    pub fn confidence_after(
+        &self,
+        grid: &Grid3,
+        z: &[f32],
+        sel: &[Cand],
+    ) -> Result<ConfidencePass> {
+        self.validate()?;
+        check_len(grid, z)?;
+        let max = sel.iter().map(|c| c.value).reduce(f32::max);
+        let max = max.ok_or(Error::Length {
+            what: What::Logits,
+            expected: 1,
+            actual: 0,
+        })?;
+        Ok(ConfidencePass::new(*self, max))
     }
 }
 
@@ -142,8 +163,8 @@ impl ConfidencePass {
     }
 
     /// The [`Confidence`] of a top-k or mean decoder whose selection of `z` is `sel` (what its
-    /// decode selected), once every bin is summed.
-    pub(crate) fn finish_selected(&self, z: &[f32], sel: &[Cand]) -> Confidence {
+    /// decode selected; for argmax, its one best logit), once every bin is summed.
+    pub fn finish_selected(&self, z: &[f32], sel: &[Cand]) -> Confidence {
         let (exp, m, ln_acc) = (self.exp, self.max, libm::logf(self.acc.total()));
         let peak_mass = sel.iter().map(|c| exp.exp(c.value - m - ln_acc)).sum();
         self.confidence(z, ln_acc, peak_mass)
@@ -163,13 +184,22 @@ impl ConfidencePass {
         let peak_mass = match self.decoder {
             Decoder::SoftArgmax { .. } => neighbourhood_mass(grid, z, argmax(z)?, p),
             // The strongest mode's bins: `mass` sums e^(z - max) over them.
-            Decoder::Mode(params) | Decoder::Chain(ChainParams { modes: params, .. }) => params
-                .modes(grid, z, scratch)?
-                .strongest()
-                .map_or(0.0, |mode| mode.mass / self.acc.total()),
+            Decoder::Mode(params) | Decoder::Chain(ChainParams { modes: params, .. }) => {
+                return Ok(self.finish_modes(z, &params.modes(grid, z, scratch)?));
+            }
             Decoder::TopK { .. } | Decoder::Mean { .. } | Decoder::Argmax => p(m),
         };
         Ok(self.confidence(z, ln_acc, peak_mass))
+    }
+
+    /// The [`Confidence`] of a mode-seeking or chain decoder whose modes of `z` are `modes`
+    /// (what its decode found), once every bin is summed: the strongest mode's mass.
+    pub fn finish_modes(&self, z: &[f32], modes: &Modes) -> Confidence {
+        let ln_acc = libm::logf(self.acc.total());
+        let peak_mass = modes
+            .strongest()
+            .map_or(0.0, |mode| mode.mass / self.acc.total());
+        self.confidence(z, ln_acc, peak_mass)
     }
 
     /// An error until [`ConfidencePass::advance`] has covered every bin.

@@ -35,7 +35,7 @@ use crate::kernels::{Kernels, Portable};
 use crate::math::{self, Exp};
 use crate::mean::WeightedMean;
 use crate::mode::ModeParams;
-use crate::topk::{argmax, Cand, TopK};
+use crate::topk::{rank, Cand, TopK};
 
 /// How a heatmap is turned into one point.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -227,17 +227,9 @@ impl Decoder {
         self.validate()?;
         check_len(grid, z)?;
         match *self {
-            Decoder::TopK { k, .. } | Decoder::Mean { k } => {
-                let sel = scratch.select_with(z, usize::from(k).min(z.len()), kernels)?;
+            Decoder::TopK { .. } | Decoder::Mean { .. } | Decoder::Argmax => {
+                let sel = scratch.select_with(z, self.top_k().min(z.len()), kernels)?;
                 Ok(self.point(grid, sel))
-            }
-            Decoder::Argmax => {
-                let i = argmax(z)?;
-                grid.center(i).ok_or(Error::Length {
-                    what: What::Logits,
-                    expected: grid.bins(),
-                    actual: z.len(),
-                })
             }
             Decoder::SoftArgmax { temperature, exp } => Ok(soft_argmax(grid, z, temperature, exp)?),
             Decoder::Mode(m) | Decoder::Chain(ChainParams { modes: m, .. }) => {
@@ -252,11 +244,28 @@ impl Decoder {
         }
     }
 
-    /// The point a top-k decoder (softmax-weighted) or a mean decoder (unweighted) makes of its
-    /// selection `sel`; the other decoders select nothing and get the grid's first center.
-    pub(crate) fn point(&self, grid: &Grid3, sel: &[Cand]) -> [f32; 3] {
+    /// Whether the decoder's point comes from a top-k selection of [`Decoder::top_k`] logits
+    /// ([`TopK::start`]), which a control loop can run in bounded steps: every decoder but the
+    /// full-grid soft-argmax.
+    pub fn selects(&self) -> bool {
+        !matches!(self, Decoder::SoftArgmax { .. })
+    }
+
+    /// The point a top-k decoder (softmax-weighted), a mean decoder (unweighted) or argmax (the
+    /// best entry's center) makes of its selection `sel`; the other decoders do not decode a
+    /// selection this way and get the grid's first center.
+    pub fn point(&self, grid: &Grid3, sel: &[Cand]) -> [f32; 3] {
         let mut mean = WeightedMean::new(grid);
         match *self {
+            Decoder::Argmax => {
+                let best = sel.iter().copied().reduce(|a, b| match rank(a, b) {
+                    core::cmp::Ordering::Greater => b,
+                    _ => a,
+                });
+                if let Some(c) = best.and_then(|c| grid.center(c.index as usize)) {
+                    return c;
+                }
+            }
             Decoder::TopK {
                 temperature, exp, ..
             } => {
@@ -270,8 +279,7 @@ impl Decoder {
                     mean.add_voxel(c.index as usize, 1.0);
                 }
             }
-            Decoder::Argmax | Decoder::SoftArgmax { .. } | Decoder::Mode(_) | Decoder::Chain(_) => {
-            }
+            Decoder::SoftArgmax { .. } | Decoder::Mode(_) | Decoder::Chain(_) => {}
         }
         mean.finish()
     }

@@ -75,6 +75,36 @@ pub struct TopK<const K: usize = MAX_TOPK, const M: usize = MAX_CHUNKS> {
     len: usize,
     chunk_max: [f32; M],
     order: [u16; M],
+    pass: Pass,
+    phase: Phase,
+}
+
+/// The sizes of the selection in progress.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Pass {
+    n: usize,
+    k: usize,
+    chunk: usize,
+    n_chunks: usize,
+    /// Chunks ranked (known after the ranking).
+    kk: usize,
+    /// The k-th best chunk maximum (known after the ranking).
+    floor: f32,
+}
+
+/// Where a resumable selection is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    /// Not started, or failed.
+    Idle,
+    /// Chunk maxima computed up to chunk `next`.
+    Maxima { next: usize },
+    /// The maxima are in; the chunks are ranked next.
+    Rank,
+    /// Ranked chunks visited up to rank `next`.
+    Visit { next: usize },
+    /// The selection is complete.
+    Done,
 }
 
 impl<const K: usize, const M: usize> Default for TopK<K, M> {
@@ -94,6 +124,15 @@ impl<const K: usize, const M: usize> TopK<K, M> {
             len: 0,
             chunk_max: [0.0; M],
             order: [0; M],
+            pass: Pass {
+                n: 0,
+                k: 0,
+                chunk: MIN_CHUNK,
+                n_chunks: 0,
+                kk: 0,
+                floor: f32::NEG_INFINITY,
+            },
+            phase: Phase::Idle,
         }
     }
 
@@ -102,28 +141,126 @@ impl<const K: usize, const M: usize> TopK<K, M> {
         self.select_with(z, k, &Portable)
     }
 
-    /// [`TopK::select`] with `kernels` computing the chunk maxima (the same selection).
+    /// [`TopK::select`] with `kernels` computing the chunk maxima (the same selection): the
+    /// resumable pass ([`TopK::start`], [`TopK::advance_with`]) run to its end in one go.
     pub fn select_with(&mut self, z: &[f32], k: usize, kernels: &impl Kernels) -> Result<&[Cand]> {
+        self.start(z.len(), k)?;
+        while !self.advance_with(z, usize::MAX, kernels)? {}
+        Ok(self.selected())
+    }
+
+    /// Starts a resumable selection of the `k` largest of `n` logits; [`TopK::advance`] then
+    /// runs it a bounded number of logits at a time, and [`TopK::selected`] holds the result.
+    pub fn start(&mut self, n: usize, k: usize) -> Result<()> {
+        self.phase = Phase::Idle;
         if k == 0 {
             return Err(Error::InvalidParameter {
                 name: "k",
                 value: 0.0,
             });
         }
-        let max = K.min(z.len()).min(u32::MAX as usize);
+        let max = K.min(n).min(u32::MAX as usize);
         if k > max {
             return Err(Error::TopKTooLarge { k, max });
         }
-        let chunk = chunk_size(z.len(), M.min(usize::from(u16::MAX)));
-        let n_chunks = z.len().div_ceil(chunk);
+        let chunk = chunk_size(n, M.min(usize::from(u16::MAX)));
+        self.pass = Pass {
+            n,
+            k,
+            chunk,
+            n_chunks: n.div_ceil(chunk),
+            kk: 0,
+            floor: f32::NEG_INFINITY,
+        };
+        self.len = 0;
+        self.phase = Phase::Maxima { next: 0 };
+        Ok(())
+    }
 
-        // Pass 1: every chunk's maximum, and whether every logit is finite.
-        let maxima = self.chunk_max.get_mut(..n_chunks).unwrap_or_default();
-        if !kernels.chunk_maxima(z, chunk, maxima) {
-            return Err(math::first_non_finite(z, What::Logits));
+    /// Runs the selection [`TopK::start`] began over `z` by at least one step of at most about
+    /// `bins` logits (whole chunks of 256 or more): the chunk maxima, then the ranking of the
+    /// chunks (one step), then the visits of the ranked chunks; returns whether it is done.
+    pub fn advance(&mut self, z: &[f32], bins: usize) -> Result<bool> {
+        self.advance_with(z, bins, &Portable)
+    }
+
+    /// [`TopK::advance`] with `kernels` computing the chunk maxima (the same selection).
+    pub fn advance_with(&mut self, z: &[f32], bins: usize, kernels: &impl Kernels) -> Result<bool> {
+        let Pass {
+            n,
+            k,
+            chunk,
+            n_chunks,
+            kk,
+            floor,
+        } = self.pass;
+        if self.phase != Phase::Idle && z.len() != n {
+            self.phase = Phase::Idle;
+            return Err(Error::Length {
+                what: What::Logits,
+                expected: n,
+                actual: z.len(),
+            });
         }
+        let steps = (bins / chunk).max(1);
+        match self.phase {
+            Phase::Idle => Err(Error::InvalidParameter {
+                name: "top-k pass (not started)",
+                value: 0.0,
+            }),
+            // Pass 1: every chunk's maximum, and whether every logit is finite.
+            Phase::Maxima { next } => {
+                let end = next.saturating_add(steps).min(n_chunks);
+                let from = next * chunk;
+                let part = z.get(from..(end * chunk).min(n)).unwrap_or_default();
+                let maxima = self.chunk_max.get_mut(next..end).unwrap_or_default();
+                if !kernels.chunk_maxima(part, chunk, maxima) {
+                    self.phase = Phase::Idle;
+                    return Err(match math::first_non_finite(part, What::Logits) {
+                        Error::NonFinite { what, index } => Error::NonFinite {
+                            what,
+                            index: from + index,
+                        },
+                        e => e,
+                    });
+                }
+                self.phase = if end == n_chunks {
+                    Phase::Rank
+                } else {
+                    Phase::Maxima { next: end }
+                };
+                Ok(false)
+            }
+            Phase::Rank => {
+                self.rank_chunks();
+                self.phase = Phase::Visit { next: 0 };
+                Ok(false)
+            }
+            // Pass 3: visit the ranked chunks best first into the heap.
+            Phase::Visit { next } => {
+                let (mut p, mut spent) = (next, 0usize);
+                while p < kk && (p == next || spent < bins) {
+                    let c = self.order.get(p).map_or(0, |&c| usize::from(c));
+                    spent = spent.saturating_add(self.visit(z, c, chunk, k, floor));
+                    p += 1;
+                }
+                let done = p >= kk;
+                self.phase = if done {
+                    Phase::Done
+                } else {
+                    Phase::Visit { next: p }
+                };
+                Ok(done)
+            }
+            Phase::Done => Ok(true),
+        }
+    }
 
-        // Pass 2: rank the chunks by their maximum; only the best k can hold winners.
+    /// Pass 2: ranks the chunks by their maximum; only the best k can hold winners. The k
+    /// best chunks each hold a logit >= the k-th best chunk maximum, so no logit below it can
+    /// be selected: that is the visits' floor.
+    fn rank_chunks(&mut self) {
+        let Pass { k, n_chunks, .. } = self.pass;
         let kk = k.min(n_chunks);
         let cm = self.chunk_max.get(..n_chunks).unwrap_or(&[]);
         let order = self.order.get_mut(..n_chunks).unwrap_or(&mut []);
@@ -143,10 +280,7 @@ impl<const K: usize, const M: usize> TopK<K, M> {
             let prefix = order.get_mut(..kk).unwrap_or(&mut []);
             prefix.sort_unstable_by(|&a, &b| rank(key(a), key(b)));
         }
-
-        // Pass 3: visit those chunks best first into the heap. The k best chunks each hold a
-        // logit >= the k-th best chunk maximum, so no logit below it can be selected.
-        let floor = match self.order.get(kk.saturating_sub(1)) {
+        self.pass.floor = match self.order.get(kk.saturating_sub(1)) {
             Some(&c) if kk == k => self
                 .chunk_max
                 .get(usize::from(c))
@@ -154,16 +288,16 @@ impl<const K: usize, const M: usize> TopK<K, M> {
                 .unwrap_or(f32::NEG_INFINITY),
             _ => f32::NEG_INFINITY,
         };
-        self.len = 0;
-        for p in 0..kk {
-            let c = self.order.get(p).map_or(0, |&c| usize::from(c));
-            self.visit(z, c, chunk, k, floor);
-        }
-
         // No chunk outside the ranking can hold a winner, even on ties: the k ranked chunks'
         // maxima are k logits at least as large as any of its logits, each at a lower index
         // when equal (ranked chunks tied at the k-th maximum precede it).
-        Ok(self.heap.get(..self.len).unwrap_or(&[]))
+        self.pass.kk = kk;
+        self.len = 0;
+    }
+
+    /// Whether the pass [`TopK::start`] began is through ([`TopK::selected`] holds its result).
+    pub fn is_done(&self) -> bool {
+        self.phase == Phase::Done
     }
 
     /// Like [`TopK::select`], sorted best first.
@@ -193,15 +327,16 @@ impl<const K: usize, const M: usize> TopK<K, M> {
     }
 
     /// Offers chunk `c`'s logits that are >= `floor` to the heap, skipping the blocks of
-    /// [`BLOCK`] logits that cannot enter it.
-    fn visit(&mut self, z: &[f32], c: usize, chunk: usize, k: usize, floor: f32) {
+    /// [`BLOCK`] logits that cannot enter it; returns how many logits it screened (0 when the
+    /// chunk's maximum cannot enter).
+    fn visit(&mut self, z: &[f32], c: usize, chunk: usize, k: usize, floor: f32) -> usize {
         let start = c * chunk;
         let head = Cand {
             value: self.chunk_max.get(c).copied().unwrap_or(f32::NEG_INFINITY),
             index: start as u32,
         };
         if self.len == k && !better(head, self.worst()) {
-            return;
+            return 0;
         }
         let end = (start + chunk).min(z.len());
         let logits = z.get(start..end).unwrap_or(&[]);
@@ -225,6 +360,7 @@ impl<const K: usize, const M: usize> TopK<K, M> {
         if first.is_some() {
             self.screen(tail, tail_base, k, floor);
         }
+        logits.len()
     }
 
     /// Offers a block (its first logit at `base`) if any of its logits can enter the heap:

@@ -141,3 +141,39 @@ fn confidence_pass_in_any_steps_equals_the_one_shot_confidence() {
     );
     assert!(d.confidence_pass(&grid, &z[..10]).is_err());
 }
+
+/// A control loop's confidence: started from the decode's own selection (no pass for the
+/// maximum), summed in steps, finished from that selection or its modes; bit-identical to the
+/// one-shot confidence of every decoder that selects.
+#[test]
+fn confidence_after_the_selection_equals_the_one_shot_confidence() {
+    let grid = Grid3::cube(ax(-1.0, 1.0, 11), [11, 10, 10]).unwrap();
+    let mut rng = Rng::new(5);
+    let z: Vec<f32> = (0..grid.bins()).map(|_| 3.0 * rng.normal()).collect();
+    let mut top = TopK::<64, 256>::new();
+    for spec in [
+        "topk:10:1.0",
+        "topk:16:0.5:fast",
+        "mean:7",
+        "argmax",
+        "mode:16:0.3:1.0",
+        "chain:16:0.3:0.2:1.0:fast",
+    ] {
+        let d: Decoder = spec.parse().unwrap();
+        assert!(d.selects());
+        let whole = d.confidence(&grid, &z, &mut top).unwrap();
+        for step in [0, 256, 5000] {
+            top.start(z.len(), d.top_k()).unwrap();
+            while !top.advance(&z, 300).unwrap() {}
+            let mut pass = d.confidence_after(&grid, &z, top.selected()).unwrap();
+            while !pass.advance(&z, step) {}
+            let got = match d.mode_params() {
+                Some(m) => pass.finish_modes(&z, &m.cluster(&grid, top.selected_mut())),
+                None => pass.finish_selected(&z, top.selected()),
+            };
+            assert_eq!(got, whole, "{spec} step {step}");
+        }
+    }
+    assert!(!"softargmax:0.3".parse::<Decoder>().unwrap().selects());
+    assert!(Decoder::default().confidence_after(&grid, &z, &[]).is_err());
+}

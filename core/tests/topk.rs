@@ -144,3 +144,72 @@ fn topk_select_hand_cases() {
         Err(Error::NonFinite { index: 1, .. })
     ));
 }
+
+/// The resumable pass, at any budget, ends in the one-shot selection: the same entries in the
+/// same heap order, and the same error for a non-finite logit.
+#[test]
+fn resumable_selection_equals_the_one_shot_at_any_budget() {
+    let mut rng = actionmap_core::synth::Rng::new(3);
+    let mut one = TopK::<64, 256>::new();
+    let mut split = TopK::<64, 256>::new();
+    for n in [1, 255, 256, 1000, 6912, 55_296, 70_000] {
+        let z: Vec<f32> = (0..n).map(|_| rng.normal()).collect();
+        let asc: Vec<f32> = (0..n).map(|i| i as f32).collect();
+        for z in [&z, &asc] {
+            for k in [1, 10, 16, 64] {
+                let k = k.min(n);
+                let want = one.select(z, k).unwrap().to_vec();
+                for bins in [0, 1, 256, 700, 4096, usize::MAX] {
+                    split.start(z.len(), k).unwrap();
+                    let mut steps = 0;
+                    while !split.advance(z, bins).unwrap() {
+                        steps += 1;
+                        assert!(steps < 10_000);
+                    }
+                    assert!(split.is_done());
+                    assert_eq!(split.selected(), &want[..], "n {n}, k {k}, bins {bins}");
+                }
+            }
+        }
+        let mut bad = z.clone();
+        bad[n - 1] = f32::NAN;
+        let want = one.select(&bad, 1).unwrap_err();
+        assert_eq!(
+            want,
+            Error::NonFinite {
+                what: actionmap_core::error::What::Logits,
+                index: n - 1
+            }
+        );
+        split.start(n, 1).unwrap();
+        let got = loop {
+            match split.advance(&bad, 300) {
+                Ok(false) => continue,
+                Ok(true) => panic!("a NaN selected"),
+                Err(e) => break e,
+            }
+        };
+        assert_eq!(got, want);
+        // A failed pass must be started again.
+        assert!(split.advance(&bad, 300).is_err());
+    }
+    let z = [1.0f32; 300];
+    assert!(split.advance(&z, 256).is_err(), "not started");
+    split.start(300, 2).unwrap();
+    assert!(matches!(
+        split.advance(&z[..299], 256),
+        Err(Error::Length {
+            expected: 300,
+            actual: 299,
+            ..
+        })
+    ));
+    assert!(matches!(
+        split.start(300, 0),
+        Err(Error::InvalidParameter { .. })
+    ));
+    assert!(matches!(
+        split.start(3, 4),
+        Err(Error::TopKTooLarge { k: 4, max: 3 })
+    ));
+}
