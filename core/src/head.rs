@@ -22,9 +22,9 @@
 
 use crate::error::{Error, Result, What};
 use crate::logits::LogitsMut;
-use crate::math;
 use crate::nn;
-use crate::spec::{HeadKind, HeadSpec, InputMode, Kind, Param, TensorTable};
+use crate::slot_pass::SlotPass;
+use crate::spec::{HeadKind, HeadSpec, Kind, Param, TensorTable};
 
 /// A head: its spec and its parameters, borrowed.
 #[derive(Debug, Clone)]
@@ -53,13 +53,6 @@ fn length(what: What, expected: usize, actual: usize, ok: bool) -> Result<()> {
             expected,
             actual,
         })
-    }
-}
-
-/// Copies `src` into `dst` element by element (lengths are checked by the caller).
-fn copy(dst: &mut [f32], src: &[f32]) {
-    for (d, &s) in dst.iter_mut().zip(src) {
-        *d = s;
     }
 }
 
@@ -111,7 +104,7 @@ impl<'a> Head<'a> {
         );
     }
 
-    fn layer_norm(&self, p: Param, x: &mut [f32]) {
+    pub(crate) fn layer_norm(&self, p: Param, x: &mut [f32]) {
         nn::layer_norm(x, self.tensor(p, Kind::Weight), self.tensor(p, Kind::Bias));
     }
 
@@ -160,36 +153,33 @@ impl<'a> Head<'a> {
     }
 
     /// Runs slot `t` of a heatmap head only, writing `[bins]` per branch; lets a controller
-    /// spread a chunk's work over several ticks. `scratch` holds at least
-    /// [`HeadSpec::slot_scratch_len`] elements.
+    /// spread a chunk's work over several ticks (in finer steps: [`Head::advance_slot`]).
+    /// `scratch` holds at least [`HeadSpec::slot_scratch_len`] elements.
     pub fn forward_slot(
         &self,
         t: usize,
         features: &[f32],
         scratch: &mut [f32],
-        out: LogitsMut<'_>,
+        mut out: LogitsMut<'_>,
     ) -> Result<()> {
-        let s = &self.spec;
-        self.check_heatmap(1, &out)?;
-        need(What::Features, s.feature_len(), features.len())?;
-        at_least(What::Scratch, s.slot_scratch_len(), scratch.len())?;
-        let (act, branch) = self.trunk(t, features, scratch)?;
-        let hid = branch.get_mut(..s.trans_hidden as usize).unwrap_or(&mut []);
-        self.linear(Param::TransHidden, act, hid, true);
-        self.linear(Param::TransOut, hid, out.trans, false);
-        if s.rot_grid.is_some() {
-            let hid = branch.get_mut(..s.rot_hidden as usize).unwrap_or(&mut []);
-            self.linear(Param::RotHidden, act, hid, true);
-            self.linear(Param::RotOut, hid, out.rot, false);
-        }
-        if s.grip_bins > 0 {
-            self.linear(Param::Grip, act, out.grip, false);
-        }
+        let mut pass = SlotPass::new(t);
+        while !self.advance_slot(&mut pass, features, scratch, out.reborrow(), usize::MAX)? {}
         Ok(())
     }
 
+    /// Checks the lengths of `features` and of a scratch that needs `scratch_len` elements.
+    pub(crate) fn check_inputs(
+        &self,
+        features: &[f32],
+        scratch: &[f32],
+        scratch_len: usize,
+    ) -> Result<()> {
+        need(What::Features, self.spec.feature_len(), features.len())?;
+        at_least(What::Scratch, scratch_len, scratch.len())
+    }
+
     /// Checks that this is a heatmap head and `out` holds `slots` slots of every branch.
-    fn check_heatmap(&self, slots: usize, out: &LogitsMut<'_>) -> Result<()> {
+    pub(crate) fn check_heatmap(&self, slots: usize, out: &LogitsMut<'_>) -> Result<()> {
         let s = &self.spec;
         if s.kind != HeadKind::Heatmap {
             return Err(Error::Shape {
@@ -225,67 +215,5 @@ impl<'a> Head<'a> {
             self.linear(Param::Out, act, row, false);
         }
         Ok(())
-    }
-
-    /// The trunk for slot `t`: returns its output and the rest of the scratch (the callers
-    /// have checked the lengths of `features` and `scratch`).
-    fn trunk<'s>(
-        &self,
-        t: usize,
-        features: &[f32],
-        scratch: &'s mut [f32],
-    ) -> Result<(&'s mut [f32], &'s mut [f32])> {
-        let s = &self.spec;
-        if t >= s.chunk() {
-            return Err(Error::Length {
-                what: What::Features,
-                expected: s.chunk(),
-                actual: t + 1,
-            });
-        }
-        let (h, d) = (s.in_dim as usize, s.hidden as usize);
-        let short = Error::Length {
-            what: What::Scratch,
-            expected: h + 2 * d,
-            actual: scratch.len(),
-        };
-        let (x, rest) = scratch.split_at_mut_checked(h).ok_or(short)?;
-        let (act, rest) = rest.split_at_mut_checked(d).ok_or(short)?;
-        let (tmp, branch) = rest.split_at_mut_checked(d).ok_or(short)?;
-        let start = if s.input == InputMode::PerSlot {
-            t * h
-        } else {
-            0
-        };
-        let f = features.get(start..start + h).unwrap_or(&[]);
-        if let Err(Error::NonFinite { what, index }) = math::check_finite(f, What::Features) {
-            return Err(Error::NonFinite {
-                what,
-                index: start + index,
-            });
-        }
-        copy(x, f);
-        if s.input == InputMode::PerObservation {
-            let e = self
-                .tensor(Param::SlotEmbed, Kind::Weight)
-                .get(t * h..(t + 1) * h)
-                .unwrap_or(&[]);
-            for (xi, &ei) in x.iter_mut().zip(e) {
-                *xi += ei;
-            }
-        }
-        self.layer_norm(Param::InNorm, x);
-        self.linear(Param::InProj, x, act, true);
-        for b in 0..s.blocks {
-            copy(tmp, act);
-            self.layer_norm(Param::BlockNorm(b), tmp);
-            nn::residual_relu(
-                self.tensor(Param::BlockLinear(b), Kind::Weight),
-                self.tensor(Param::BlockLinear(b), Kind::Bias),
-                tmp,
-                act,
-            );
-        }
-        Ok((act, branch))
     }
 }

@@ -21,6 +21,7 @@ pub mod mean;
 pub mod mode;
 pub mod nn;
 pub mod norm;
+pub mod slot_pass;
 pub mod spec;
 pub mod synth;
 pub mod target;
@@ -38,6 +39,7 @@ pub use layout::ActionLayout;
 pub use logits::{ChunkLogits, LogitsMut, SlotLogits};
 pub use mode::{Mode, ModeParams, Modes};
 pub use norm::AxisNorm;
+pub use slot_pass::SlotPass;
 pub use spec::{
     Action, HeadKind, HeadSpec, HeadSpecBuilder, InputMode, SlotConfidence, SlotTarget,
 };

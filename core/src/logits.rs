@@ -45,6 +45,15 @@ pub struct LogitsMut<'o> {
 }
 
 impl<'o> LogitsMut<'o> {
+    /// The same buffers, borrowed for a shorter while.
+    pub fn reborrow(&mut self) -> LogitsMut<'_> {
+        LogitsMut {
+            trans: self.trans,
+            rot: self.rot,
+            grip: self.grip,
+        }
+    }
+
     /// Splits a frame of `slots` slots (`[slots * nt | slots * nr | slots * ng]`) into the three
     /// branch buffers; errors when `frame` has another length.
     pub fn split_frame(spec: &HeadSpec, frame: &'o mut [f32], slots: usize) -> Result<Self> {

@@ -16,7 +16,7 @@ use actionmap_core::error::What;
 use actionmap_core::spec::{Kind, Param};
 use actionmap_core::synth::Rng;
 use actionmap_core::{
-    ActionLayout, Axis, AxisNorm, Error, Grid3, Head, HeadSpec, InputMode, LogitsMut,
+    ActionLayout, Axis, AxisNorm, Error, Grid3, Head, HeadSpec, InputMode, LogitsMut, SlotPass,
 };
 use common::*;
 
@@ -287,7 +287,35 @@ fn forward_equals_forward_slot_bit_for_bit() {
             assert_eq!(&t[k * nt..][..nt], &ts[..]);
             assert_eq!(&r[k * nr..][..nr], &rs[..]);
             assert_eq!(&g[k * ng..][..ng], &gs[..]);
+            // The split pass, in steps of one row up to whole layers: the same logits.
+            for macs in [0, 1, 7, 40, 1000] {
+                let mut split = vec![0.0; nt + nr + ng];
+                let mut pass = SlotPass::new(k);
+                let mut steps = 0;
+                while !head
+                    .advance_slot(
+                        &mut pass,
+                        &features,
+                        &mut slot_scratch,
+                        LogitsMut::split_frame(&s, &mut split, 1).unwrap(),
+                        macs,
+                    )
+                    .unwrap()
+                {
+                    steps += 1;
+                }
+                assert!(pass.is_done() && steps > 3, "macs {macs}: {steps} steps");
+                assert_eq!(&split[..nt], &ts[..], "macs {macs}");
+                assert_eq!(&split[nt..nt + nr], &rs[..], "macs {macs}");
+                assert_eq!(&split[nt + nr..], &gs[..], "macs {macs}");
+            }
         }
+        let mut pass = SlotPass::new(c);
+        let mut split = vec![0.0; nt + nr + ng];
+        let out = LogitsMut::split_frame(&s, &mut split, 1).unwrap();
+        assert!(head
+            .advance_slot(&mut pass, &features, &mut slot_scratch, out, 10)
+            .is_err());
         // forward needs its larger scratch; one slot's is too short for it.
         let out = LogitsMut {
             trans: &mut t,

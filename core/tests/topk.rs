@@ -1,5 +1,5 @@
 //! Top-k selection over many chunks against a stable sort, and its non-finite checks.
-#![allow(clippy::unwrap_used, clippy::indexing_slicing)]
+#![allow(clippy::unwrap_used, clippy::indexing_slicing, clippy::panic)]
 
 use actionmap_core::topk::{argmax, TopK};
 use actionmap_core::Error;
