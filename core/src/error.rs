@@ -148,6 +148,23 @@ pub enum Error {
     },
 }
 
+impl Error {
+    /// A branch-agnostic error relabeled with the branch it came from (`what`).
+    pub fn in_branch(self, what: What) -> Error {
+        match self {
+            Error::Length {
+                expected, actual, ..
+            } => Error::Length {
+                what,
+                expected,
+                actual,
+            },
+            Error::NonFinite { index, .. } => Error::NonFinite { what, index },
+            e => e,
+        }
+    }
+}
+
 impl fmt::Display for Error {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match *self {

@@ -53,8 +53,9 @@ struct Args {
     /// The features file replayed by --head (default: the trainer's synthetic set).
     #[arg(long)]
     features: Option<PathBuf>,
-    /// Decode units per tick.
-    #[arg(long, default_value_t = 1)]
+    /// Decode units per tick (each bounded by the controller's unit sizes: a 48x48x24 chunk of
+    /// 8 slots is about 1,400 units, decoded in about 45 ticks at the default).
+    #[arg(long, default_value_t = 32)]
     units_per_tick: u8,
     /// Decoder of the chunks (default: the head's), e.g. chain:16:0.3:0.2:1.0:carry; its k
     /// must fit the controller's top-k capacity of 16.

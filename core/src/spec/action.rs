@@ -62,21 +62,6 @@ impl Action {
     }
 }
 
-/// Relabels a branch-agnostic error with the branch it came from.
-fn relabel(e: Error, what: What) -> Error {
-    match e {
-        Error::Length {
-            expected, actual, ..
-        } => Error::Length {
-            what,
-            expected,
-            actual,
-        },
-        Error::NonFinite { index, .. } => Error::NonFinite { what, index },
-        e => e,
-    }
-}
-
 /// How peaked one slot's heatmaps are.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SlotConfidence {
@@ -347,21 +332,29 @@ impl HeadSpec {
 
     /// `f` on the translation heatmap and, when the head has rotation, on the rotation one;
     /// their errors name the branch.
+    /// The grid of rotation branch logits are decoded on: the head's rotation grid when its
+    /// layout has rotation dimensions ([`HeadSpec::decode_action`] decodes them), else `None`.
+    pub fn decoded_rot_grid(&self) -> Option<&Grid3> {
+        self.rot_grid
+            .as_ref()
+            .filter(|_| self.layout.rot().is_some())
+    }
+
     pub(crate) fn branches<T>(
         &self,
         slot: SlotLogits<'_>,
         mut f: impl FnMut(&Grid3, &[f32]) -> Result<T>,
     ) -> Result<(T, Option<T>)> {
-        let t = f(&self.trans_grid, slot.trans).map_err(|e| relabel(e, What::Translation))?;
-        let r = match (&self.rot_grid, self.layout.rot()) {
-            (Some(g), Some(_)) => Some(f(g, slot.rot).map_err(|e| relabel(e, What::Rotation))?),
-            _ => None,
+        let t = f(&self.trans_grid, slot.trans).map_err(|e| e.in_branch(What::Translation))?;
+        let r = match self.decoded_rot_grid() {
+            Some(g) => Some(f(g, slot.rot).map_err(|e| e.in_branch(What::Rotation))?),
+            None => None,
         };
         Ok((t, r))
     }
 
     /// The gripper readout of a slot, when the head has a gripper.
-    pub(crate) fn read_gripper(&self, grip: &[f32]) -> Result<Option<Gripper>> {
+    pub fn read_gripper(&self, grip: &[f32]) -> Result<Option<Gripper>> {
         if self.layout.grip().is_none() {
             return Ok(None);
         }
@@ -377,7 +370,7 @@ impl HeadSpec {
 
     /// An action in robot units from its normalized translation and rotation points and its
     /// gripper readout.
-    pub(crate) fn assemble(
+    pub fn assemble(
         &self,
         trans: [f32; 3],
         rot: Option<[f32; 3]>,

@@ -19,6 +19,29 @@ use crate::error::Error;
 use crate::gate::Gate;
 use crate::limits::Limits;
 
+/// How much one unit of work of each kind does ([`crate::job`]); the defaults keep every unit
+/// under 50k instructions on a Cortex-M7 at every grid the firmware image measures
+/// (`bash firmware-sim/qemu.sh` prints the worst unit of each kind against that budget).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct UnitSize {
+    /// Multiply-adds of a forward-pass unit (whole rows of a layer, at least one).
+    pub forward_macs: u32,
+    /// Logits a top-k decode unit reads (whole chunks of 256 or more, at least one).
+    pub decode_bins: u32,
+    /// Bins a confidence unit sums (whole blocks of 256, at least one).
+    pub confidence_bins: u32,
+}
+
+impl Default for UnitSize {
+    fn default() -> Self {
+        UnitSize {
+            forward_macs: 8192,
+            decode_bins: 1024,
+            confidence_bins: 512,
+        }
+    }
+}
+
 /// Everything the controller is told.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Config {
@@ -36,8 +59,11 @@ pub struct Config {
     pub gate: Gate,
     /// Ticks a changed gripper request must persist before it is commanded.
     pub debounce_ticks: u32,
-    /// Decode units (single core calls) spent per tick on a pending frame.
+    /// Decode units (bounded steps of the forward pass, decode or confidence) spent per tick
+    /// on a pending frame.
     pub units_per_tick: u8,
+    /// How much one unit of each kind does.
+    pub unit: UnitSize,
     /// Decoder for frames; `None` uses the head's own.
     pub decoder: Option<Decoder>,
 }
@@ -53,6 +79,7 @@ impl Default for Config {
             gate: Gate::default(),
             debounce_ticks: 30,
             units_per_tick: 1,
+            unit: UnitSize::default(),
             decoder: None,
         }
     }
@@ -75,6 +102,9 @@ impl Config {
             ("watchdog_ticks", self.watchdog_ticks),
             ("debounce_ticks", self.debounce_ticks),
             ("units_per_tick", u32::from(self.units_per_tick)),
+            ("unit.forward_macs", self.unit.forward_macs),
+            ("unit.decode_bins", self.unit.decode_bins),
+            ("unit.confidence_bins", self.unit.confidence_bins),
         ] {
             if v == 0 {
                 return Err(Error::Config { field, value: 0.0 });

@@ -198,6 +198,12 @@ impl<'a, 'f, const K: usize, const M: usize> Controller<'a, 'f, K, M> {
                  the controller does not keep); use :carry",
             ));
         }
+        if !decoder.selects() {
+            return Err(Error::Unsupported(
+                "a soft-argmax decoder (a full-grid pass the controller does not split into \
+                 bounded units); use topk, mean, argmax, mode or chain",
+            ));
+        }
         let k = decoder.top_k();
         if k > K {
             return Err(Error::TopK { k, max: K });
@@ -407,6 +413,7 @@ impl<'a, 'f, const K: usize, const M: usize> Controller<'a, 'f, K, M> {
                 decoder: &self.decoder,
                 confidence: &self.confidence,
                 topk: &mut self.topk,
+                unit: self.cfg.unit,
                 work: self.work,
                 modes: &mut self.modes,
                 anchor,

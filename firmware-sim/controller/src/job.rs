@@ -1,34 +1,49 @@
 //! Decoding a frame over several ticks, one bounded unit at a time.
 //!
-//! A unit is a single bounded call into the core: one slot's forward pass
-//! ([`Head::forward_slot`]), one slot's decode ([`HeadSpec::decode_action`]: translation,
-//! rotation, gripper; for a chain decoder [`HeadSpec::slot_modes`], the slot's modes), the start
-//! of a branch's confidence pass ([`Decoder::confidence_pass`]: the logits' check and maximum),
-//! or [`CONFIDENCE_BINS_PER_UNIT`] bins of it ([`ConfidencePass::advance`], the last one with
-//! [`ConfidencePass::finish`]); a chain decoder ends with one more, the choice of one mode per
-//! slot over the chunk ([`HeadSpec::chain_actions`], `O(T * MAX_MODES^2)`), anchored with
-//! `:carry` on the plan's step at the frame's observation tick, which the controller knows
-//! exactly. The controller spends [`crate::Config::units_per_tick`] units per tick, so the
-//! tick's worst case is its own constant work plus that many of the costliest unit, whatever
-//! the grid.
+//! A unit is a bounded step of one of the core's resumable passes, its size set by
+//! [`crate::Config::unit`]: for a features frame, [`UnitSize::forward_macs`] multiply-adds of
+//! a slot's forward pass ([`Head::advance_slot`], whole rows of a layer); then, per branch
+//! (translation, then rotation), [`UnitSize::decode_bins`] logits of its top-k selection
+//! ([`TopK::advance`]: chunk maxima, ranking, visits), and one more unit that makes the point
+//! ([`Decoder::point`]) or, for a mode-seeking or chain decoder, the modes
+//! ([`actionmap_core::ModeParams::cluster`]); then [`UnitSize::confidence_bins`] bins of the
+//! branch's confidence ([`ConfidencePass::advance`], started from the selection's maximum,
+//! finished from the selection or the modes). A slot's last unit reads the gripper and makes
+//! the step; a chain decoder ends with one more, the choice of one mode per slot over the chunk
+//! ([`HeadSpec::chain_actions`], `O(T * MAX_MODES^2)`), anchored with `:carry` on the plan's
+//! step at the frame's observation tick, which the controller knows exactly. The controller
+//! spends [`crate::Config::units_per_tick`] units per tick, so the tick's worst case is its own
+//! constant work plus that many of the costliest unit, whatever the grid. Every decoder but the
+//! full-grid soft-argmax selects, and only those are run here.
 //!
 //! The confidence uses the decoder's exponential switched to the core's branch-free
 //! [`actionmap_core::math::exp_fast`] (within an ulp of the exact one; the gate compares it to
 //! a threshold), which makes the full-grid pass behind it about 3x cheaper.
 
+use actionmap_core::error::What;
 use actionmap_core::math::Exp;
 use actionmap_core::{
     Action, Anchor, ChunkLogits, ChunkModes, ConfidencePass, Decoder, Head, HeadSpec, LogitsMut,
-    TopK,
+    Modes, SlotModes, SlotPass, TopK,
 };
 
 use crate::chunk::{Chunk, Step, MAX_STEPS};
+use crate::config::UnitSize;
 use crate::event::Reject;
 use crate::queue::{Frame, Payload};
 
-/// Bins of a confidence pass one unit sums: a quarter of a 48x48x24 heatmap, about as long as
-/// one decode with the fast exponential.
-pub const CONFIDENCE_BINS_PER_UNIT: usize = 16_384;
+/// What the next unit of a job does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum UnitKind {
+    /// A step of a slot's forward pass.
+    Forward,
+    /// A step of a branch's top-k decode.
+    Decode,
+    /// A step of a branch's confidence.
+    Confidence,
+    /// A chain decoder's choice over the chunk.
+    Chain,
+}
 
 /// What a unit of work left.
 // No allocator to box the chunk into; it moves by value once per decoded frame.
@@ -43,15 +58,29 @@ pub enum Progress {
     Failed(Reject),
 }
 
-/// The part of a slot being worked on.
+/// A heatmap branch of a slot.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Branch {
+    Trans,
+    Rot,
+}
+
+/// The part of a slot being worked on.
+#[derive(Debug, Clone, Copy, PartialEq)]
 enum Stage {
-    Forward,
-    Decode,
-    ConfTrans,
-    ConfRot,
+    Forward(SlotPass),
+    /// The branch's top-k selection, once started.
+    Decode(Branch, bool),
+    Confidence(Branch, ConfidencePass),
     /// A chain decoder's choice over the whole chunk.
     Chain,
+}
+
+/// What the decode of a branch found: its point, or its modes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Found {
+    Point([f32; 3]),
+    Modes(Modes),
 }
 
 /// Borrowed state a unit needs.
@@ -67,6 +96,8 @@ pub struct Ctx<'c, 'a, const K: usize, const M: usize> {
     pub confidence: &'c Decoder,
     /// Top-k scratch.
     pub topk: &'c mut TopK<K, M>,
+    /// The size of each kind of unit.
+    pub unit: UnitSize,
     /// One slot's logits followed by the forward pass's scratch (features only).
     pub work: &'c mut [f32],
     /// A chain decoder's slot modes so far.
@@ -102,12 +133,19 @@ pub struct Job<'f> {
     chunk: Chunk,
     slot: u16,
     stage: Stage,
-    action: Option<Action>,
+    trans: Found,
+    rot: Option<Found>,
     peak: f32,
     /// A chain decoder's per-slot confidences, kept until the chain has chosen.
     peaks: [f32; MAX_STEPS],
-    /// The current branch's confidence pass, once started.
-    pass: Option<ConfidencePass>,
+}
+
+/// The first stage of a slot of a frame with `payload`.
+fn first_stage(payload: Payload, slot: u16) -> Stage {
+    match payload {
+        Payload::Logits => Stage::Decode(Branch::Trans, false),
+        Payload::Features => Stage::Forward(SlotPass::new(usize::from(slot))),
+    }
 }
 
 impl<'f> Job<'f> {
@@ -125,20 +163,16 @@ impl<'f> Job<'f> {
             let actual = frame.data.len();
             return Err((Reject::FrameLength { expected, actual }, frame));
         }
-        let stage = match frame.payload {
-            Payload::Logits => Stage::Decode,
-            Payload::Features => Stage::Forward,
-        };
         let chunk = Chunk::new(frame.seq, frame.obs_tick);
         Ok(Job {
+            stage: first_stage(frame.payload, 0),
             frame,
             chunk,
             slot: 0,
-            stage,
-            action: None,
+            trans: Found::Point([0.0; 3]),
+            rot: None,
             peak: 1.0,
             peaks: [1.0; MAX_STEPS],
-            pass: None,
         })
     }
 
@@ -150,6 +184,16 @@ impl<'f> Job<'f> {
     /// The tick of the frame's observation.
     pub fn obs_tick(&self) -> u64 {
         self.frame.obs_tick
+    }
+
+    /// What the next unit does.
+    pub fn next_kind(&self) -> UnitKind {
+        match self.stage {
+            Stage::Forward(_) => UnitKind::Forward,
+            Stage::Decode(..) => UnitKind::Decode,
+            Stage::Confidence(..) => UnitKind::Confidence,
+            Stage::Chain => UnitKind::Chain,
+        }
     }
 
     /// Whether the next unit is a chain's choice (the one that reads the anchor).
@@ -180,18 +224,26 @@ impl<'f> Job<'f> {
     ) -> Result<Option<Chunk>, Reject> {
         let s = ctx.spec;
         let t = usize::from(self.slot);
-        if self.stage == Stage::Chain {
-            return self.choose(ctx).map(Some);
-        }
         let (slot_work, scratch) = split(ctx.work, ChunkLogits::frame_len(s, 1));
-        if self.stage == Stage::Forward {
-            let head = ctx.head.ok_or(Reject::NoHead)?;
-            let out = LogitsMut::split_frame(s, slot_work, 1).map_err(Reject::Decode)?;
-            head.forward_slot(t, self.frame.data, scratch, out)
-                .map_err(Reject::Decode)?;
-            self.stage = Stage::Decode;
-            return Ok(None);
-        }
+        let (mut pass, branch, started) = match self.stage {
+            Stage::Chain => return self.choose(ctx).map(Some),
+            Stage::Forward(mut pass) => {
+                let head = ctx.head.ok_or(Reject::NoHead)?;
+                let out = LogitsMut::split_frame(s, slot_work, 1).map_err(Reject::Decode)?;
+                let macs = ctx.unit.forward_macs as usize;
+                let done = head
+                    .advance_slot(&mut pass, self.frame.data, scratch, out, macs)
+                    .map_err(Reject::Decode)?;
+                self.stage = if done {
+                    Stage::Decode(Branch::Trans, false)
+                } else {
+                    Stage::Forward(pass)
+                };
+                return Ok(None);
+            }
+            Stage::Decode(b, started) => (None, b, started),
+            Stage::Confidence(b, pass) => (Some(pass), b, true),
+        };
         // This slot's logits: in the frame, or in the work buffer after the forward pass.
         let (logits, k) = match self.frame.payload {
             Payload::Logits => (ChunkLogits::from_frame(s, self.frame.data, s.chunk()), t),
@@ -204,74 +256,109 @@ impl<'f> Job<'f> {
                 expected: s.chunk(),
                 actual: t,
             })?;
-        let (trans, rot) = (slot.trans, slot.rot);
-        match self.stage {
-            Stage::Forward | Stage::Chain => {}
-            Stage::Decode => {
-                if let Decoder::Chain(c) = ctx.decoder {
-                    if t == 0 {
-                        ctx.modes.clear();
-                    }
-                    let m = s
-                        .slot_modes(&c.modes, slot, ctx.topk)
-                        .map_err(Reject::Decode)?;
-                    ctx.modes.push(m).map_err(Reject::Decode)?;
-                } else {
-                    let a = s
-                        .decode_action(ctx.decoder, slot, ctx.topk)
-                        .map_err(Reject::Decode)?;
-                    self.action = Some(a);
-                }
-                self.stage = Stage::ConfTrans;
+        let (grid, z, what) = match (branch, s.decoded_rot_grid()) {
+            (Branch::Rot, Some(g)) => (g, slot.rot, What::Rotation),
+            _ => (&s.trans_grid, slot.trans, What::Translation),
+        };
+        let fail = |e: actionmap_core::Error| Reject::Decode(e.in_branch(what));
+        let Some(p) = pass.as_mut() else {
+            // A step of the branch's top-k decode; one more unit makes the point or the modes
+            // (for a chain, the clustering costs about as much as a step) and starts the
+            // confidence.
+            if !started {
+                let k = ctx.decoder.top_k().min(z.len());
+                ctx.topk.start(z.len(), k).map_err(fail)?;
             }
-            Stage::ConfTrans => {
-                let Some(peak) = confidence(
-                    &mut self.pass,
-                    ctx.confidence,
-                    ctx.topk,
-                    &s.trans_grid,
-                    trans,
-                )?
-                else {
-                    return Ok(None);
-                };
-                self.peak = peak;
-                if s.rot_grid.is_none() {
-                    return self.finish_slot(s);
-                }
-                self.stage = Stage::ConfRot;
+            if !started || !ctx.topk.is_done() {
+                ctx.topk
+                    .advance(z, ctx.unit.decode_bins as usize)
+                    .map_err(fail)?;
+                self.stage = Stage::Decode(branch, true);
+                return Ok(None);
             }
-            Stage::ConfRot => {
-                if let Some(g) = &s.rot_grid {
-                    let Some(peak) = confidence(&mut self.pass, ctx.confidence, ctx.topk, g, rot)?
-                    else {
-                        return Ok(None);
-                    };
-                    self.peak = self.peak.min(peak);
-                }
-                return self.finish_slot(s);
+            let found = match ctx.decoder.mode_params() {
+                Some(m) => Found::Modes(m.cluster(grid, ctx.topk.selected_mut())),
+                None => Found::Point(ctx.decoder.point(grid, ctx.topk.selected())),
+            };
+            match branch {
+                Branch::Trans => (self.trans, self.rot) = (found, None),
+                Branch::Rot => self.rot = Some(found),
             }
+            let c = ctx
+                .confidence
+                .confidence_after(grid, z, ctx.topk.selected());
+            self.stage = Stage::Confidence(branch, c.map_err(fail)?);
+            return Ok(None);
+        };
+        // A step of the branch's confidence; its last reads the peak mass.
+        if !p.advance(z, ctx.unit.confidence_bins as usize) {
+            self.stage = Stage::Confidence(branch, *p);
+            return Ok(None);
         }
-        Ok(None)
+        let found = match branch {
+            Branch::Trans => Some(self.trans),
+            Branch::Rot => self.rot,
+        };
+        let c = match found {
+            Some(Found::Modes(m)) => p.finish_modes(z, &m),
+            _ => p.finish_selected(z, ctx.topk.selected()),
+        };
+        self.peak = self.peak.min(c.peak_mass);
+        if branch == Branch::Trans && s.decoded_rot_grid().is_some() {
+            self.stage = Stage::Decode(Branch::Rot, false);
+            return Ok(None);
+        }
+        let gripper = s.read_gripper(slot.grip).map_err(Reject::Decode)?;
+        self.finish_slot(ctx, gripper)
     }
 
-    fn finish_slot(&mut self, s: &HeadSpec) -> Result<Option<Chunk>, Reject> {
-        match self.action.take() {
-            Some(a) => self
-                .chunk
-                .push(Step::from_action(&s.layout, &a, self.peak))?,
-            None => {
-                if let Some(p) = self.peaks.get_mut(usize::from(self.slot)) {
-                    *p = self.peak;
-                }
+    fn finish_slot<const K: usize, const M: usize>(
+        &mut self,
+        ctx: &mut Ctx<'_, '_, K, M>,
+        gripper: Option<actionmap_core::Gripper>,
+    ) -> Result<Option<Chunk>, Reject> {
+        let s = ctx.spec;
+        let point = |f: Found| match f {
+            Found::Point(p) => Ok(p),
+            Found::Modes(_) => Err(Reject::Decode(actionmap_core::Error::DecoderText)),
+        };
+        let modes = |f: Found| match f {
+            Found::Modes(m) => Ok(m),
+            Found::Point(_) => Err(Reject::Decode(actionmap_core::Error::DecoderText)),
+        };
+        if matches!(ctx.decoder, Decoder::Chain(_)) {
+            if self.slot == 0 {
+                ctx.modes.clear();
             }
+            let m = SlotModes {
+                trans: modes(self.trans)?,
+                rot: self.rot.map(modes).transpose()?,
+                gripper,
+            };
+            ctx.modes.push(m).map_err(Reject::Decode)?;
+            if let Some(p) = self.peaks.get_mut(usize::from(self.slot)) {
+                *p = self.peak;
+            }
+        } else {
+            let strongest = |f: Found| match f {
+                Found::Modes(m) => m.strongest().map(|m| m.point).ok_or(Reject::Decode(
+                    actionmap_core::Error::Length {
+                        what: What::Logits,
+                        expected: 1,
+                        actual: 0,
+                    },
+                )),
+                f => point(f),
+            };
+            let trans = strongest(self.trans)?;
+            let rot = self.rot.map(strongest).transpose()?;
+            let a = s.assemble(trans, rot, gripper);
+            self.chunk
+                .push(Step::from_action(&s.layout, &a, self.peak))?;
         }
         self.slot += 1;
         self.peak = 1.0;
-        self.stage = match self.frame.payload {
-            Payload::Logits => Stage::Decode,
-            Payload::Features => Stage::Forward,
-        };
+        self.stage = first_stage(self.frame.payload, self.slot);
         if usize::from(self.slot) < s.chunk() {
             return Ok(None);
         }
@@ -308,25 +395,4 @@ impl<'f> Job<'f> {
             Chunk::new(self.frame.seq, self.frame.obs_tick),
         )
     }
-}
-
-/// One unit of the confidence pass over `z` kept in `pass`: its start, or its next bins; the
-/// peak mass once the pass is through.
-fn confidence<const K: usize, const M: usize>(
-    pass: &mut Option<ConfidencePass>,
-    decoder: &Decoder,
-    topk: &mut TopK<K, M>,
-    grid: &actionmap_core::Grid3,
-    z: &[f32],
-) -> Result<Option<f32>, Reject> {
-    let Some(p) = pass.as_mut() else {
-        *pass = Some(decoder.confidence_pass(grid, z).map_err(Reject::Decode)?);
-        return Ok(None);
-    };
-    if !p.advance(z, CONFIDENCE_BINS_PER_UNIT) {
-        return Ok(None);
-    }
-    let c = p.finish(grid, z, topk).map_err(Reject::Decode)?;
-    *pass = None;
-    Ok(Some(c.peak_mass))
 }

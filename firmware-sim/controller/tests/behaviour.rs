@@ -238,30 +238,29 @@ fn logits_frames_are_decoded_over_ticks_and_bad_ones_reported() {
         data: &mut good,
     }))
     .unwrap();
-    let outs: Vec<Output> = (0..6).map(|now| ctl.tick(now, &mut link)).collect();
-    // Two slots, three units each (decode, confidence start, the confidence's 256 bins), one
-    // unit per tick.
-    assert_eq!(
-        outs.iter().map(|o| o.accepted).collect::<Vec<_>>(),
-        [None, None, None, None, None, Some(1)]
-    );
+    let outs: Vec<Output> = (0..10).map(|now| ctl.tick(now, &mut link)).collect();
+    // Two slots of 512 bins, five units each (the top-k pass's chunk maxima, its ranking, its
+    // visits, the point, then the confidence's 512 bins), one unit per tick.
+    let mut want = [None; 10];
+    want[9] = Some(1);
+    assert_eq!(outs.iter().map(|o| o.accepted).collect::<Vec<_>>(), want);
     assert!(ctl.plan_chunk().unwrap().steps[0].delta[0] > 0.0);
     assert_eq!(free.dequeue().map(|b| b.len()), Some(n * (nt + 1)));
     tx.enqueue(Msg::Frame(Frame {
         seq: 2,
-        obs_tick: 6,
+        obs_tick: 10,
         payload: Payload::Logits,
         data: &mut bad,
     }))
     .unwrap();
     tx.enqueue(Msg::Frame(Frame {
         seq: 3,
-        obs_tick: 6,
+        obs_tick: 10,
         payload: Payload::Features,
         data: &mut short,
     }))
     .unwrap();
-    let out = ctl.tick(6, &mut link);
+    let out = ctl.tick(10, &mut link);
     assert_eq!(
         out.events.as_slice(),
         [

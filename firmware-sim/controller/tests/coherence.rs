@@ -94,12 +94,13 @@ fn run(decoder: &str, rights: [f32; 3]) -> (Vec<f32>, Vec<u64>) {
 
 #[test]
 fn a_chunk_is_chosen_in_one_more_unit_after_its_slots() {
-    // Per slot: the modes, the confidence pass's start, its one block (1024 bins); then the
-    // chain's choice: 4 * 3 + 1 units, one per tick, so the chunk is accepted on tick 12.
+    // Per slot of 1024 bins: the top-k pass's chunk maxima, its ranking, its visits, the
+    // modes, the confidence's two units of 512 bins; then the chain's choice: 4 * 6 + 1
+    // units, one per tick, so the chunk is accepted on tick 24.
     let (_, at) = run("chain:64:0.3:0.2:1.0:carry", [-1.0, -1.0, -1.0]);
-    assert_eq!(at, [12, 112, 212]);
+    assert_eq!(at, [24, 124, 224]);
     let (_, at) = run("mode:64:0.3:1.0", [-1.0, -1.0, -1.0]);
-    assert_eq!(at, [11, 111, 211]);
+    assert_eq!(at, [23, 123, 223]);
 }
 
 #[test]

@@ -4,7 +4,9 @@
 //! pass and decode spread over the control ticks, 400 ticks of setpoints, a corrupted chunk
 //! refused; then again with the coherent chain decoder) and prints its lines over semihosting,
 //! then times the decoder, the mode search and the chain's choice on synthetic heatmaps of
-//! several grid sizes (lines starting with `bench`, not compared with the host).
+//! several grid sizes, and every unit of work the controller runs (`bench unit` lines: the
+//! worst unit of each kind per grid, decoder and logits, at the default unit sizes), in lines
+//! starting with `bench`, not compared with the host.
 //! Exits 0 when the scenario ran, 1 otherwise.
 
 #![no_std]
@@ -12,8 +14,12 @@
 
 use core::fmt::Write;
 
+use actionmap_controller::job::{confidence_decoder, Ctx, Job, Progress, UnitKind};
+use actionmap_controller::{work_len, Config, Frame, Payload};
 use actionmap_core::coherence::choose;
-use actionmap_core::{synth, Axis, Decoder, Grid3, TopK};
+use actionmap_core::{
+    synth, ActionLayout, Axis, ChunkModes, Decoder, Grid3, Head, HeadKind, HeadSpec, TopK,
+};
 use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m::peripheral::{DWT, SYST};
 use cortex_m_rt::entry;
@@ -31,7 +37,8 @@ impl Write for Out {
 
 /// The largest grid benchmarked, 48x48x24 (the LIBERO grid), in RAM.
 const BENCH_BINS: usize = 48 * 48 * 24;
-static mut BENCH_LOGITS: [f32; BENCH_BINS] = [0.0; BENCH_BINS];
+/// One slot's logits: the largest grid plus the gripper's.
+static mut BENCH_LOGITS: [f32; BENCH_BINS + 8] = [0.0; BENCH_BINS + 8];
 
 /// The cycle counter: DWT's CYCCNT where it counts; else SysTick (24 bits, counting down at
 /// the core clock, 25 MHz on mps2 under QEMU, which implements no DWT counter) extended to 32
@@ -117,6 +124,148 @@ fn bench(logits: &mut [f32], topk: &mut TopK<16, 256>, counter: &mut Counter) {
     }
 }
 
+/// The kinds of unit, as printed.
+const KINDS: [(UnitKind, &str); 4] = [
+    (UnitKind::Forward, "forward"),
+    (UnitKind::Decode, "decode"),
+    (UnitKind::Confidence, "confidence"),
+    (UnitKind::Chain, "chain"),
+];
+
+/// Runs `frame` through a controller job unit by unit, as the controller does, and prints the
+/// worst unit of each kind (clock ticks) and the units of each kind it took.
+fn time_units(
+    label: &str,
+    spec: &HeadSpec,
+    head: Option<&Head<'_>>,
+    decoder: &Decoder,
+    frame: Frame<'_>,
+    work: &mut [f32],
+    topk: &mut TopK<16, 256>,
+    counter: &mut Counter,
+) {
+    let confidence = confidence_decoder(decoder);
+    let mut modes = ChunkModes::new();
+    let mut job = match Job::new(frame, spec, head.is_some()) {
+        Ok(j) => j,
+        Err((r, _)) => {
+            println!("bench unit {label} failed: {r}");
+            return;
+        }
+    };
+    let (mut worst, mut count) = ([0u32; 4], [0u32; 4]);
+    let unit = Config::default().unit;
+    loop {
+        let kind = job.next_kind() as usize;
+        let mut ctx = Ctx {
+            spec,
+            head,
+            decoder,
+            confidence: &confidence,
+            topk,
+            unit,
+            work,
+            modes: &mut modes,
+            anchor: None,
+        };
+        let t0 = counter.read();
+        let p = job.unit(&mut ctx);
+        let dt = counter.read().wrapping_sub(t0);
+        if let (Some(w), Some(c)) = (worst.get_mut(kind), count.get_mut(kind)) {
+            *w = (*w).max(dt);
+            *c += 1;
+        }
+        match p {
+            Progress::Pending => {}
+            Progress::Done(_) => break,
+            Progress::Failed(r) => {
+                println!("bench unit {label} failed: {r}");
+                return;
+            }
+        }
+    }
+    for ((kind, name), (w, c)) in KINDS.iter().zip(worst.iter().zip(&count)) {
+        if *c > 0 {
+            println!(
+                "bench unit kind={name} {label} decoder={decoder} worst={w} units={c} clock={} ({kind:?})",
+                counter.name()
+            );
+        }
+    }
+}
+
+/// Every unit of the controller timed: the embedded head's forward pass and decode, and the
+/// decode of synthetic one-slot logits frames of every benchmarked grid.
+fn bench_units(logits: &mut [f32], counter: &mut Counter) {
+    let mut topk = TopK::<16, 256>::new();
+    let decoders = [Decoder::default(), actionmap_firmware_scenario::CHAIN];
+    if let Ok(head) = Head::from_bytes(&actionmap_firmware_scenario::HEAD.0) {
+        let spec = head.spec().clone();
+        let mut work = [0.0f32; actionmap_firmware_scenario::WORK_CAP];
+        let mut features = [0.0f32; actionmap_firmware_scenario::FEATURE_WIDTH];
+        let need = work_len(&spec, true);
+        if let (Ok(()), Some(work)) = (
+            actionmap_firmware_scenario::features(0, &mut features),
+            work.get_mut(..need),
+        ) {
+            let [x, y, z] = spec.trans_grid.shape();
+            let label = &mut heapless::String::<64>::new();
+            let _ = write!(label, "grid={x}x{y}x{z} logits=head");
+            for d in &decoders {
+                let frame = Frame {
+                    seq: 1,
+                    obs_tick: 0,
+                    payload: Payload::Features,
+                    data: &mut features,
+                };
+                time_units(label, &spec, Some(&head), d, frame, work, &mut topk, counter);
+            }
+        }
+    }
+    for shape in [[8, 8, 4], [16, 16, 8], [24, 24, 12], [48, 48, 24]] {
+        let Ok(spec) = HeadSpec::builder(HeadKind::Heatmap, ActionLayout::XYZ_G)
+            .trans_shape(shape)
+            .chunk(1)
+            .build()
+        else {
+            continue;
+        };
+        let n = spec.trans_bins();
+        let Some(frame) = logits.get_mut(..n + spec.grip_bins()) else {
+            continue;
+        };
+        for (case, order) in [("blob", None), ("noise", None), ("ascending", Some(synth::Order::Ascending))] {
+            let mut rng = synth::Rng::new(5);
+            let (z, grip) = frame.split_at_mut(n);
+            let made = match order {
+                Some(o) => synth::ordered_logits(&spec.trans_grid, o, &mut rng, z),
+                None if case == "noise" => {
+                    for v in z.iter_mut() {
+                        *v = rng.normal();
+                    }
+                    Ok(())
+                }
+                None => synth::blob_logits(&spec.trans_grid, [0.3, -0.2, 0.1], 0.1, 0.3, &mut rng, z),
+            };
+            grip.fill(0.0);
+            if made.is_err() {
+                continue;
+            }
+            let label = &mut heapless::String::<64>::new();
+            let _ = write!(label, "grid={}x{}x{} logits={case}", shape[0], shape[1], shape[2]);
+            for d in &decoders {
+                let f = Frame {
+                    seq: 1,
+                    obs_tick: 0,
+                    payload: Payload::Logits,
+                    data: &mut *frame,
+                };
+                time_units(label, &spec, None, d, f, &mut [], &mut topk, counter);
+            }
+        }
+    }
+}
+
 #[entry]
 fn main() -> ! {
     let status = match cortex_m::Peripherals::take() {
@@ -137,15 +286,22 @@ fn main() -> ! {
             match result {
                 Ok(s) => {
                     println!(
-                        "bench scenario unit={} max_tick={} at tick {}",
+                        "bench scenario unit={} max_tick={} at tick {} units_per_tick={}",
                         counter.name(),
                         s.max_tick_cycles,
-                        s.max_tick_at
+                        s.max_tick_at,
+                        actionmap_firmware_scenario::UNITS_PER_TICK
+                    );
+                    println!(
+                        "bench unit kind=interpolate/limit grid=- logits=scenario decoder=- worst={} units=- clock={} (a tick without decode units)",
+                        s.max_plain_tick_cycles,
+                        counter.name()
                     );
                     // SAFETY: the only access to BENCH_LOGITS, in this single-threaded main.
                     #[allow(static_mut_refs)]
                     let logits: &mut [f32] = unsafe { &mut BENCH_LOGITS };
                     bench(logits, &mut TopK::new(), &mut counter);
+                    bench_units(logits, &mut counter);
                     println!("bench done");
                     0
                 }

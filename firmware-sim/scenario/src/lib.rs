@@ -46,6 +46,8 @@ pub const TICKS: u64 = 400;
 pub const OBS_PERIOD: u64 = 100;
 /// Capacity of the work buffer [`run`] needs (slot logits plus forward scratch, rounded up).
 pub const WORK_CAP: usize = 4096;
+/// Decode units per tick.
+pub const UNITS_PER_TICK: u8 = 4;
 /// Print the setpoint every this many ticks.
 pub const PRINT_EVERY: u64 = 10;
 /// The second pass's decoder: `chain:16:0.3:0.2:1.0:carry` (k within the controller's 16).
@@ -115,13 +117,17 @@ pub struct Summary {
     pub max_tick_cycles: u32,
     /// The tick it happened in.
     pub max_tick_at: u64,
+    /// Largest clock difference over a tick that ran no decode unit: the tick's own work
+    /// (messages, interpolation, gate, limits, gripper).
+    pub max_plain_tick_cycles: u32,
 }
 
 /// The controller settings of the scenario with `decoder` (`None`: the head's).
 pub fn config(decoder: Option<Decoder>) -> Config {
     Config {
-        // The synthetic set's steps reach 0.05 per step; the box is the set's reach.
-        units_per_tick: 1,
+        // Bounded units (under 50k instructions each on the M7): four per tick decode a frame
+        // of the embedded head well within the 100-tick observation period.
+        units_per_tick: UNITS_PER_TICK,
         decoder,
         ..Config::default()
     }
@@ -192,6 +198,7 @@ pub fn run(
         summary.accepted += s.accepted;
         summary.rejected += s.rejected;
         summary.decode_units += s.decode_units;
+        summary.max_plain_tick_cycles = summary.max_plain_tick_cycles.max(s.max_plain_tick_cycles);
         if s.max_tick_cycles > summary.max_tick_cycles {
             (summary.max_tick_cycles, summary.max_tick_at) = (s.max_tick_cycles, s.max_tick_at);
         }
@@ -267,9 +274,13 @@ fn pass(
                 writeln!(out, "could not send the corrupted chunk")?;
             }
         }
+        let units = ctl.stats().decode_units;
         let t0 = clock();
         let o = ctl.tick(now, &mut link);
         let dt = clock().wrapping_sub(t0);
+        if ctl.stats().decode_units == units {
+            summary.max_plain_tick_cycles = summary.max_plain_tick_cycles.max(dt);
+        }
         if dt > summary.max_tick_cycles {
             (summary.max_tick_cycles, summary.max_tick_at) = (dt, now);
         }
