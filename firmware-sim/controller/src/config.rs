@@ -60,7 +60,8 @@ pub struct Config {
     /// Ticks a changed gripper request must persist before it is commanded.
     pub debounce_ticks: u32,
     /// Decode units (bounded steps of the forward pass, decode or confidence) spent per tick
-    /// on a pending frame.
+    /// on a pending frame; the default 4 is at most about 200k instructions, 0.4 ms of a
+    /// 480 MHz Cortex-M7.
     pub units_per_tick: u8,
     /// How much one unit of each kind does.
     pub unit: UnitSize,
@@ -78,7 +79,7 @@ impl Default for Config {
             watchdog_ticks: 200,
             gate: Gate::default(),
             debounce_ticks: 30,
-            units_per_tick: 1,
+            units_per_tick: 4,
             unit: UnitSize::default(),
             decoder: None,
         }

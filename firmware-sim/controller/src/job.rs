@@ -77,6 +77,8 @@ enum Stage {
 }
 
 /// What the decode of a branch found: its point, or its modes.
+// No allocator to box the modes into; a job holds two of these.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Found {
     Point([f32; 3]),

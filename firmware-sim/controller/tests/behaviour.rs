@@ -228,6 +228,7 @@ fn logits_frames_are_decoded_over_ticks_and_bad_ones_reported() {
     // The example head's grid is coarse (8 bins over [-1.2, 1.2]): allow its decoded steps.
     let cfg = Config {
         max_step: [0.5; 6],
+        units_per_tick: 1,
         ..Config::default()
     };
     let mut ctl: Controller<'_, '_> = Controller::new(cfg, spec, None, &mut [], [0.0; 6]).unwrap();

@@ -50,6 +50,7 @@ fn run(decoder: &str, rights: [f32; 3]) -> (Vec<f32>, Vec<u64>) {
     let mut frames: Vec<Vec<f32>> = rights.iter().map(|&r| frame(&s, r)).collect();
     let cfg = Config {
         decoder: Some(decoder.parse().unwrap()),
+        units_per_tick: 1,
         ..Config::default()
     };
     let mut ctl: Controller<'_, '_, 64, 256> =

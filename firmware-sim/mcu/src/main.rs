@@ -135,10 +135,7 @@ const KINDS: [(UnitKind, &str); 4] = [
 /// Runs `frame` through a controller job unit by unit, as the controller does, and prints the
 /// worst unit of each kind (clock ticks) and the units of each kind it took.
 fn time_units(
-    label: &str,
-    spec: &HeadSpec,
-    head: Option<&Head<'_>>,
-    decoder: &Decoder,
+    (label, spec, head, decoder): (&str, &HeadSpec, Option<&Head<'_>>, &Decoder),
     frame: Frame<'_>,
     work: &mut [f32],
     topk: &mut TopK<16, 256>,
@@ -218,7 +215,13 @@ fn bench_units(logits: &mut [f32], counter: &mut Counter) {
                     payload: Payload::Features,
                     data: &mut features,
                 };
-                time_units(label, &spec, Some(&head), d, frame, work, &mut topk, counter);
+                time_units(
+                    (label, &spec, Some(&head), d),
+                    frame,
+                    work,
+                    &mut topk,
+                    counter,
+                );
             }
         }
     }
@@ -234,7 +237,11 @@ fn bench_units(logits: &mut [f32], counter: &mut Counter) {
         let Some(frame) = logits.get_mut(..n + spec.grip_bins()) else {
             continue;
         };
-        for (case, order) in [("blob", None), ("noise", None), ("ascending", Some(synth::Order::Ascending))] {
+        for (case, order) in [
+            ("blob", None),
+            ("noise", None),
+            ("ascending", Some(synth::Order::Ascending)),
+        ] {
             let mut rng = synth::Rng::new(5);
             let (z, grip) = frame.split_at_mut(n);
             let made = match order {
@@ -245,14 +252,20 @@ fn bench_units(logits: &mut [f32], counter: &mut Counter) {
                     }
                     Ok(())
                 }
-                None => synth::blob_logits(&spec.trans_grid, [0.3, -0.2, 0.1], 0.1, 0.3, &mut rng, z),
+                None => {
+                    synth::blob_logits(&spec.trans_grid, [0.3, -0.2, 0.1], 0.1, 0.3, &mut rng, z)
+                }
             };
             grip.fill(0.0);
             if made.is_err() {
                 continue;
             }
             let label = &mut heapless::String::<64>::new();
-            let _ = write!(label, "grid={}x{}x{} logits={case}", shape[0], shape[1], shape[2]);
+            let _ = write!(
+                label,
+                "grid={}x{}x{} logits={case}",
+                shape[0], shape[1], shape[2]
+            );
             for d in &decoders {
                 let f = Frame {
                     seq: 1,
@@ -260,7 +273,7 @@ fn bench_units(logits: &mut [f32], counter: &mut Counter) {
                     payload: Payload::Logits,
                     data: &mut *frame,
                 };
-                time_units(label, &spec, None, d, f, &mut [], &mut topk, counter);
+                time_units((label, &spec, None, d), f, &mut [], &mut topk, counter);
             }
         }
     }
