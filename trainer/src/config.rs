@@ -1,4 +1,6 @@
-//! Everything `trainer fit` can be told, with the CPU-sized defaults.
+//! Everything `trainer fit` can be told: the CPU-sized defaults, the size and recipe presets,
+//! and the checks no data set can fix. The `trainer` command line and the Python package's DDP
+//! trainer both start from [`FitConfig::preset`].
 
 use std::path::PathBuf;
 
@@ -6,8 +8,72 @@ use actionmap_core::grid::preset;
 use actionmap_core::spec::HeadKind;
 use actionmap_core::{ActionLayout, GripperMap};
 
+use crate::error::TrainError;
 use crate::optim::Schedule;
 use crate::stopping::Metric;
+
+/// A size and recipe preset (`--preset`): what it changes from [`FitConfig::default`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Preset {
+    /// The CPU-sized default.
+    Cpu,
+    /// The published OpenVLA-OFT head.
+    Oft,
+    /// The pi0.5 recipe.
+    Pi05,
+    /// The MetaWorld benchmark's recipe (`bench/metaworld`), with the budget rule.
+    Metaworld,
+}
+
+impl Preset {
+    /// Every preset, in the order help texts list them.
+    pub const ALL: [Preset; 4] = [Preset::Cpu, Preset::Oft, Preset::Pi05, Preset::Metaworld];
+
+    /// The text form: `cpu`, `oft`, `pi05`, `metaworld`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Cpu => "cpu",
+            Preset::Oft => "oft",
+            Preset::Pi05 => "pi05",
+            Preset::Metaworld => "metaworld",
+        }
+    }
+
+    /// What the preset sets, in one line (for help texts).
+    pub fn about(self) -> &'static str {
+        match self {
+            Preset::Cpu => "CPU-sized: trunk 512, branches 256 / 128",
+            Preset::Oft => {
+                "The published OpenVLA-OFT head: trunk 4096, branches 1024 / 512, batch 64"
+            }
+            Preset::Pi05 => {
+                "The pi0.5 recipe: trunk 1024, 64^3 / 48^3 grids, sigma 0.15, cosine 5e-5 -> 3e-5 \
+                 after 1000 warm-up steps"
+            }
+            Preset::Metaworld => {
+                "The MetaWorld benchmark's recipe (bench/metaworld): trunk 256, branch 128, \
+                 24x24x12 grid, the budget rule (--patience 6 every 500 steps, at most 12000 steps)"
+            }
+        }
+    }
+}
+
+impl std::fmt::Display for Preset {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Preset {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        Preset::ALL
+            .into_iter()
+            .find(|p| p.name() == s)
+            .ok_or_else(|| format!("preset {s:?}: expected cpu, oft, pi05 or metaworld"))
+    }
+}
 
 /// Everything `trainer fit` can be told.
 #[derive(Debug, Clone)]
@@ -112,5 +178,105 @@ impl Default for FitConfig {
             save_at: Vec::new(),
             snapshot: None,
         }
+    }
+}
+
+impl FitConfig {
+    /// The configuration of `preset`: the CPU-sized default with what the preset changes.
+    pub fn preset(preset: Preset) -> FitConfig {
+        let mut c = FitConfig::default();
+        match preset {
+            Preset::Cpu => {}
+            Preset::Metaworld => {
+                (c.hidden, c.trans_hidden, c.trans_grid) = (256, 128, [24, 24, 12]);
+                (c.steps, c.patience, c.eval_every) = (12000, 6, 500);
+            }
+            Preset::Oft => {
+                (c.hidden, c.trans_hidden, c.rot_hidden, c.batch) = (4096, 1024, 512, 64);
+            }
+            Preset::Pi05 => {
+                let p = preset::PI05;
+                (c.hidden, c.trans_hidden, c.rot_hidden) = (1024, 1024, 512);
+                (c.trans_grid, c.rot_grid, c.sigma) = (p.trans, p.rot, p.sigma);
+                (c.schedule, c.lr, c.lr_end, c.warmup) = (Schedule::Cosine, 5e-5, 3e-5, 1000);
+            }
+        }
+        c
+    }
+
+    /// Checks what no data set can fix: a batch of at least one sample (an empty one trains
+    /// nothing yet "succeeds"), and `save_at` steps that are validation steps, so every
+    /// snapshot has its validation metrics.
+    pub fn check(&self) -> Result<(), TrainError> {
+        if self.batch == 0 {
+            return Err(TrainError::Config("batch must be at least 1".into()));
+        }
+        if self.save_at.is_empty() {
+            return Ok(());
+        }
+        if self.snapshot.is_none() {
+            return Err(TrainError::Config(
+                "save_at needs the weights path the snapshots are named after".into(),
+            ));
+        }
+        match self
+            .save_at
+            .iter()
+            .find(|&&s| s == 0 || self.eval_every == 0 || s % self.eval_every != 0)
+        {
+            Some(s) => Err(TrainError::Config(format!(
+                "--save-at step {s} is not a positive multiple of --eval-every {}: snapshots are \
+                 taken at validation steps",
+                self.eval_every
+            ))),
+            None => Ok(()),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_round_trip_their_names_and_change_what_they_say() {
+        for p in Preset::ALL {
+            assert_eq!(p.name().parse::<Preset>(), Ok(p));
+        }
+        assert!("gpu".parse::<Preset>().is_err());
+        let cpu = FitConfig::preset(Preset::Cpu);
+        assert_eq!((cpu.hidden, cpu.patience, cpu.eval_every), (512, 0, 100));
+        let mw = FitConfig::preset(Preset::Metaworld);
+        assert_eq!(
+            (mw.hidden, mw.trans_hidden, mw.trans_grid),
+            (256, 128, [24, 24, 12])
+        );
+        assert_eq!((mw.steps, mw.patience, mw.eval_every), (12000, 6, 500));
+        let pi = FitConfig::preset(Preset::Pi05);
+        assert_eq!(
+            (pi.schedule, pi.warmup, pi.lr_end),
+            (Schedule::Cosine, 1000, 3e-5)
+        );
+        assert_eq!(FitConfig::preset(Preset::Oft).batch, 64);
+    }
+
+    #[test]
+    fn check_refuses_an_empty_batch_and_snapshots_off_the_validation_steps() {
+        let mut c = FitConfig {
+            batch: 0,
+            ..FitConfig::default()
+        };
+        assert!(c.check().is_err());
+        c.batch = 4;
+        c.save_at = vec![200];
+        assert!(c.check().is_err(), "no snapshot path");
+        c.snapshot = Some("head.amap".into());
+        assert!(c.check().is_ok());
+        c.save_at = vec![150];
+        let e = c.check().unwrap_err().to_string();
+        assert!(
+            e.contains("--save-at step 150") && e.contains("--eval-every 100"),
+            "{e}"
+        );
     }
 }

@@ -7,13 +7,14 @@
 //!
 //! | module | job |
 //! |---|---|
-//! | [`config`] | what `trainer fit` can be told |
+//! | [`config`] | what `trainer fit` can be told, the presets |
 //! | [`spec`] | the head spec for a data set: layout, exact q01 / q99, grids |
 //! | [`split`] | episode-held-out validation, stratified data fractions |
 //! | [`batch`] | batches gathered from the features file |
 //! | [`model`], [`layers`], [`gemm`] | the forward and backward pass |
 //! | [`optim`] | AdamW and the schedules |
-//! | [`train`], [`checkpoint`] | the loop, resumable bit for bit |
+//! | [`train`], [`sampler`], [`checkpoint`] | the loop, its batch order, resumable bit for bit |
+//! | [`stopping`], [`summary`] | the budget rule, the fit's summary (`--summary`) |
 //! | [`eval`] | losses, per-axis errors, every decoder, predictions |
 //! | [`torch`] | the PyTorch `state_dict`, both ways |
 //! | [`plot`] | the loss curve and heatmap figures |
@@ -30,12 +31,14 @@ pub mod layers;
 pub mod model;
 pub mod optim;
 pub mod plot;
+pub mod sampler;
 pub mod spec;
 pub mod split;
 pub mod stopping;
+pub mod summary;
 pub mod torch;
 pub mod train;
 
-pub use config::FitConfig;
+pub use config::{FitConfig, Preset};
 pub use error::TrainError;
 pub use train::{fit, CurvePoint, Fitted};

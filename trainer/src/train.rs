@@ -11,6 +11,7 @@ use crate::config::FitConfig;
 use crate::error::TrainError;
 use crate::model::{Cache, Loss, Model};
 use crate::optim::{learning_rate, AdamW};
+use crate::sampler::Sampler;
 use crate::spec::build_spec;
 use crate::split::{split, Split};
 use crate::stopping::{Metric, Stopping, Validation};
@@ -76,10 +77,7 @@ pub fn mean_loss(
 
 /// Trains a head on `ds`.
 pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
-    // An empty batch trains nothing (zero gradients, a NaN loss) yet "succeeds".
-    if cfg.batch == 0 {
-        return Err(TrainError::Config("batch must be at least 1".into()));
-    }
+    cfg.check()?;
     let sp = split(
         &ds.task,
         &ds.episode,
@@ -93,7 +91,6 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
             ds.path.display()
         )));
     }
-    check_save_at(cfg)?;
     let spec = build_spec(ds, cfg, &sp.train)?;
     let resumed = match &cfg.checkpoint {
         Some(p) if cfg.resume && p.exists() => {
@@ -113,8 +110,8 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
         mut opt,
         step: first,
         rng,
-        mut order,
-        mut cursor,
+        order,
+        cursor,
         mut curve,
         mut stop,
     } = match resumed {
@@ -122,21 +119,24 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
         None => {
             let model = Model::init(spec, cfg.seed)?;
             let opt = AdamW::new(model.params.len(), cfg.weight_decay);
-            let order = sp.train.clone();
-            let cursor = order.len();
+            let fresh = Sampler::new(sp.train.clone(), cfg.seed);
             checkpoint::State {
                 model,
                 opt,
                 step: 0,
-                rng: cfg.seed ^ 0x5EED_BA7C,
-                order,
-                cursor,
+                rng: fresh.rng.state(),
+                order: fresh.order,
+                cursor: fresh.cursor,
                 curve: Vec::new(),
                 stop: Stopping::default(),
             }
         }
     };
-    let mut rng = Rng::new(rng);
+    let mut sampler = Sampler {
+        order,
+        cursor,
+        rng: Rng::new(rng),
+    };
     let mut grads = vec![0.0; model.params.len()];
     let mut cache = Cache::default();
     let bar = progress(cfg);
@@ -150,15 +150,7 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
         if stop.stopped && !cfg.save_at.iter().any(|&s| s > step) {
             break;
         }
-        let mut idx = Vec::with_capacity(cfg.batch);
-        while idx.len() < cfg.batch.min(order.len()) {
-            if cursor == order.len() {
-                shuffle(&mut order, &mut rng);
-                cursor = 0;
-            }
-            idx.push(order[cursor]);
-            cursor += 1;
-        }
+        let idx = sampler.next(cfg.batch);
         let g = gather(ds, &idx);
         // A diverged run (NaN logits) says at which step and what to try.
         let loss = model
@@ -218,9 +210,9 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
                 model,
                 opt,
                 step: step + 1,
-                rng: rng.state(),
-                order,
-                cursor,
+                rng: sampler.rng.state(),
+                order: sampler.order,
+                cursor: sampler.cursor,
                 curve,
                 stop,
             };
@@ -228,8 +220,7 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
             checkpoint::State {
                 model,
                 opt,
-                order,
-                cursor,
+                order: sampler.order,
                 curve,
                 stop,
                 ..
@@ -253,11 +244,7 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
         bar.inc(1);
     }
     bar.finish();
-    let (kept_step, mut reason) = kept(cfg, &stop, done);
-    let stopped_at = stop.history.last().map_or(done, |v| v.step);
-    if stop.stopped && done > stopped_at {
-        reason += &format!("; went on to step {done} for the --save-at snapshots only");
-    }
+    let (kept_step, reason) = kept(cfg, &stop, done);
     if cfg.patience > 0 && !stop.best_params.is_empty() {
         model.params.clone_from(&stop.best_params);
     }
@@ -285,32 +272,18 @@ fn validate(
     Ok(Validation { step, loss, mae })
 }
 
-/// `--save-at` steps must be validation steps, so every snapshot has its validation metrics.
-fn check_save_at(cfg: &FitConfig) -> Result<(), TrainError> {
-    if cfg.save_at.is_empty() {
-        return Ok(());
+/// The step whose weights a fit of `done` steps keeps under the budget rule's state `stop`,
+/// and why (one sentence for the log and the summary).
+pub fn kept(cfg: &FitConfig, stop: &Stopping, done: usize) -> (usize, String) {
+    let (step, mut reason) = kept_before_snapshots(cfg, stop, done);
+    let stopped_at = stop.history.last().map_or(done, |v| v.step);
+    if stop.stopped && done > stopped_at {
+        reason += &format!("; went on to step {done} for the --save-at snapshots only");
     }
-    if cfg.snapshot.is_none() {
-        return Err(TrainError::Config(
-            "save_at needs the weights path the snapshots are named after".into(),
-        ));
-    }
-    match cfg
-        .save_at
-        .iter()
-        .find(|&&s| s == 0 || cfg.eval_every == 0 || s % cfg.eval_every != 0)
-    {
-        Some(s) => Err(TrainError::Config(format!(
-            "--save-at step {s} is not a positive multiple of --eval-every {}: snapshots are \
-             taken at validation steps",
-            cfg.eval_every
-        ))),
-        None => Ok(()),
-    }
+    (step, reason)
 }
 
-/// The step whose weights a fit keeps, and why.
-fn kept(cfg: &FitConfig, stop: &Stopping, done: usize) -> (usize, String) {
+fn kept_before_snapshots(cfg: &FitConfig, stop: &Stopping, done: usize) -> (usize, String) {
     let what = match cfg.metric {
         Metric::Mae => "validation MAE",
         Metric::Loss => "validation loss",
@@ -353,13 +326,6 @@ fn kept(cfg: &FitConfig, stop: &Stopping, done: usize) -> (usize, String) {
                 None => "the last step (no validation set or no validation)".into(),
             },
         ),
-    }
-}
-
-fn shuffle(v: &mut [usize], rng: &mut Rng) {
-    for i in (1..v.len()).rev() {
-        let j = (rng.next_u64() % (i as u64 + 1)) as usize;
-        v.swap(i, j);
     }
 }
 
