@@ -7,7 +7,8 @@ use actionmap_core::spec::HeadKind;
 use actionmap_core::{ActionLayout, Decoder, GripperMap};
 use actionmap_trainer::optim::Schedule;
 use actionmap_trainer::stopping::Metric;
-use actionmap_trainer::FitConfig;
+use actionmap_trainer::{FitConfig, Preset};
+use clap::builder::PossibleValue;
 use clap::{Parser, Subcommand, ValueEnum};
 
 #[derive(Parser)]
@@ -36,18 +37,28 @@ pub enum ExportFormat {
     Torch,
 }
 
-#[derive(Clone, Copy, ValueEnum)]
-pub enum Preset {
-    /// CPU-sized: trunk 512, branches 256 / 128.
-    Cpu,
-    /// The published OpenVLA-OFT head: trunk 4096, branches 1024 / 512, batch 64.
-    Oft,
-    /// The pi0.5 recipe: trunk 1024, 64^3 / 48^3 grids, sigma 0.15, cosine 5e-5 -> 3e-5.
-    Pi05,
-    /// The MetaWorld benchmark's recipe (bench/metaworld): trunk 256, branch 128, 24x24x12
-    /// grid, the budget rule (--patience 6 every 500 steps, at most 12000 steps). The default
-    /// without FEATURES (the bundled MetaWorld demonstrations).
-    Metaworld,
+/// A `--preset` value: the trainer's [`Preset`], its names and help from the trainer.
+#[derive(Clone, Copy)]
+pub struct PresetArg(pub Preset);
+
+static PRESETS: [PresetArg; 4] = {
+    let p = Preset::ALL;
+    [
+        PresetArg(p[0]),
+        PresetArg(p[1]),
+        PresetArg(p[2]),
+        PresetArg(p[3]),
+    ]
+};
+
+impl ValueEnum for PresetArg {
+    fn value_variants<'a>() -> &'a [Self] {
+        &PRESETS
+    }
+
+    fn to_possible_value(&self) -> Option<PossibleValue> {
+        Some(PossibleValue::new(self.0.name()).help(self.0.about()))
+    }
 }
 
 /// The validation metric of the budget rule.
@@ -70,9 +81,9 @@ pub struct FitArgs {
     #[arg(long, value_enum, default_value = "heatmap")]
     pub head: HeadArg,
     /// Size and recipe preset; the flags below override it (default: cpu, or metaworld
-    /// without FEATURES).
+    /// without FEATURES, the bundled MetaWorld demonstrations).
     #[arg(long, value_enum)]
-    pub preset: Option<Preset>,
+    pub preset: Option<PresetArg>,
     #[arg(long)]
     pub steps: Option<usize>,
     #[arg(long)]
@@ -336,28 +347,12 @@ pub fn parse_gripper(s: &str) -> Result<GripperMap, String> {
 
 /// The training configuration `a` asks for: the preset, then every flag given.
 pub fn config(a: &FitArgs) -> FitConfig {
-    let mut c = FitConfig::default();
-    let preset = a.preset.unwrap_or(if a.features.is_some() {
-        Preset::Cpu
-    } else {
-        Preset::Metaworld
-    });
-    match preset {
-        Preset::Cpu => {}
-        Preset::Metaworld => {
-            (c.hidden, c.trans_hidden, c.trans_grid) = (256, 128, [24, 24, 12]);
-            (c.steps, c.patience, c.eval_every) = (12000, 6, 500);
-        }
-        Preset::Oft => {
-            (c.hidden, c.trans_hidden, c.rot_hidden, c.batch) = (4096, 1024, 512, 64);
-        }
-        Preset::Pi05 => {
-            let p = actionmap_core::grid::preset::PI05;
-            (c.hidden, c.trans_hidden, c.rot_hidden) = (1024, 1024, 512);
-            (c.trans_grid, c.rot_grid, c.sigma) = (p.trans, p.rot, p.sigma);
-            (c.schedule, c.lr, c.lr_end, c.warmup) = (Schedule::Cosine, 5e-5, 3e-5, 1000);
-        }
-    }
+    let preset = match a.preset {
+        Some(PresetArg(p)) => p,
+        None if a.features.is_some() => Preset::Cpu,
+        None => Preset::Metaworld,
+    };
+    let mut c = FitConfig::preset(preset);
     c.kind = match a.head {
         HeadArg::Heatmap => HeadKind::Heatmap,
         HeadArg::L1 => HeadKind::Regression,

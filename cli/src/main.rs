@@ -15,7 +15,7 @@ use actionmap_host::tensors::{self, Tensor};
 use actionmap_host::Dataset;
 use actionmap_trainer::eval::{evaluate, predict, predict_with_logits};
 use actionmap_trainer::model::Model;
-use actionmap_trainer::train::Fitted;
+use actionmap_trainer::summary::Summary;
 use actionmap_trainer::{fit, interrupt, TrainError};
 use clap::Parser;
 
@@ -87,40 +87,6 @@ fn default_features() -> Result<PathBuf, TrainError> {
     }
 }
 
-/// The episode ids of `samples`, sorted, without repeats.
-fn episodes_of(ds: &Dataset, samples: &[usize]) -> Vec<i64> {
-    let set: std::collections::BTreeSet<i64> = samples.iter().map(|&i| ds.episode[i]).collect();
-    set.into_iter().collect()
-}
-
-/// `trainer fit --summary`: what the fit kept and why, its validations, its split, its snapshots.
-fn write_summary(out: &Path, ds: &Dataset, f: &Fitted) -> Result<(), CliError> {
-    let json = serde_json::json!({
-        "steps": f.steps,
-        "kept_step": f.kept_step,
-        "reason": f.reason,
-        "stopped_early": f.stopping.stopped,
-        "best": f.stopping.best_validation(),
-        "validations": f.stopping.history,
-        "train_episodes": episodes_of(ds, &f.split.train),
-        "val_episodes": episodes_of(ds, &f.split.val),
-        "snapshots": f.snapshots.iter().map(|(step, p)| serde_json::json!({
-            "step": step, "path": p.display().to_string()
-        })).collect::<Vec<_>>(),
-    });
-    let text = serde_json::to_string_pretty(&json).map_err(|source| CliError::Json {
-        path: out.to_path_buf(),
-        source,
-    })?;
-    actionmap_host::atomic::write_atomic(out, text.as_bytes()).map_err(|source| {
-        TrainError::Io {
-            path: out.to_path_buf(),
-            source,
-        }
-    })?;
-    Ok(())
-}
-
 fn run(cli: Cli) -> Result<(), CliError> {
     match cli.cmd {
         Cmd::Fit(a) => {
@@ -167,7 +133,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
                 fitted.kept_step, fitted.steps, fitted.reason
             );
             if let Some(out) = &a.summary {
-                write_summary(out, &ds, &fitted)?;
+                Summary::of(&ds, &fitted).write(out)?;
             }
             if let Some(signal) = interrupt::pending() {
                 return Err(CliError::AfterFit {
