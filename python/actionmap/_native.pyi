@@ -13,6 +13,7 @@ import numpy.typing as npt
 
 ArrayLike = npt.ArrayLike
 F32 = npt.NDArray[np.float32]
+I64 = npt.NDArray[np.int64]
 Path = Union[str, PathLike]
 
 ABLATION: list[str]
@@ -177,6 +178,71 @@ class Dataset:
         """Features of `rows` as float32, `[len(rows), T, H]` or `[len(rows), H]`."""
     def actions(self, rows: Optional[Sequence[int]] = None) -> F32:
         """Action chunks of `rows` (all by default), `[len(rows), T, D]`."""
+    def split(self, cfg: "FitConfig") -> tuple[I64, I64]:
+        """`trainer fit`'s split under `cfg`: `(train, val)` sample indices (whole episodes held
+        out per task)."""
+    def build_spec(self, cfg: "FitConfig", train: Sequence[int]) -> HeadSpec:
+        """`trainer fit`'s head spec: layout, gripper values, exact q01/q99 over `train`."""
+    def validate(self, spec: HeadSpec, params: npt.NDArray[np.float32], rows: Sequence[int],
+                 batch: int) -> tuple[float, float]:
+        """`trainer fit`'s validation of a head on `rows`: `(mean loss, spatial MAE)`."""
+    def write_summary(self, path: Path, train: Sequence[int], val: Sequence[int], steps: int,
+                      kept: tuple[int, str], stopping: "Stopping",
+                      snapshots: Sequence[tuple[int, Path]]) -> None:
+        """Writes `trainer fit --summary`'s JSON for a fit on this file."""
+
+PRESETS: list[tuple[str, str]]
+"""`trainer fit --preset`'s presets: `(name, what it sets)`."""
+
+class FitConfig:
+    """What `trainer fit` can be told: a preset's configuration with settings over it, named as
+    its flags (`steps`, `lr_end`, `trans_grid`, `schedule`, `metric`, `save_at`, `snapshot`,
+    ...; None is skipped), checked as `trainer fit` checks it. Every setting reads back as an
+    attribute (`cfg.steps`)."""
+
+    def __init__(self, preset: str = "cpu", **settings) -> None: ...
+    def as_dict(self) -> dict:
+        """Every setting by name."""
+    def __getattr__(self, name: str): ...
+    def learning_rate(self, step: int) -> float:
+        """`trainer fit`'s learning rate at step `step` (0-based)."""
+    def kept(self, stopping: "Stopping", done: int) -> tuple[int, str]:
+        """The step whose weights a fit of `done` steps keeps, and why."""
+
+class Sampler:
+    """`trainer fit`'s batch order: seeded epochs over the training samples."""
+
+    def __init__(self, train: npt.NDArray[np.int64], seed: int) -> None: ...
+    def next(self, batch: int) -> I64:
+        """The next `batch` samples."""
+    def state(self) -> dict:
+        """`order`, `cursor`, `rng`: everything to resume the same stream."""
+    @staticmethod
+    def from_state(order: npt.NDArray[np.int64], cursor: int, rng: int) -> "Sampler": ...
+    def __len__(self) -> int: ...
+
+class Stopping:
+    """`trainer fit`'s budget rule: observes validations, says improved / wait / stop, keeps
+    the best weights."""
+
+    def __init__(self) -> None: ...
+    def observe(self, cfg: FitConfig, step: int, loss: float, mae: float,
+                params: Optional[npt.NDArray[np.float32]] = None) -> str:
+        """`"improved"`, `"wait"` or `"stop"` under `cfg`'s metric and patience."""
+    history: list[dict]
+    best: Optional[int]
+    best_validation: Optional[dict]
+    best_params: Optional[F32]
+    stopped: bool
+    since_best: int
+    def state(self) -> dict:
+        """`history`, `best`, `best_params`, `stopped`: everything a checkpoint needs."""
+    @staticmethod
+    def from_state(history: Sequence[tuple[int, float, float]], best: Optional[int],
+                   best_params: Optional[npt.NDArray[np.float32]], stopped: bool) -> "Stopping": ...
+
+def snapshot_path(head: Path, step: int) -> str:
+    """`--save-at`'s weights path after `step` steps of the fit whose output is `head`."""
 
 def decode(logits: ArrayLike, grid: Grid, decoder: str = "topk:10:1.0") -> F32:
     """Heatmap logits `[..., bins]` to points `[..., 3]` in normalized units."""

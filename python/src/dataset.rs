@@ -1,14 +1,33 @@
 //! `Dataset`: the features file `trainer fit` reads, opened by the host crate (memory-mapped,
-//! every tensor checked on open), handed out in batches of rows.
+//! every tensor checked on open), handed out in batches of rows; and what the trainer derives
+//! from it: the split, the head spec, the validation metrics and the fit's summary.
 
 use std::collections::HashMap;
 use std::path::PathBuf;
 
 use actionmap_host::Dataset as HostDataset;
+use actionmap_trainer::model::Model;
+use actionmap_trainer::split::Split;
+use actionmap_trainer::summary::{Outcome, Summary};
+use numpy::{PyArray1, PyReadonlyArray1};
 use pyo3::prelude::*;
 
 use crate::arrays::{self, F32Array};
+use crate::config::FitConfig;
 use crate::error;
+use crate::spec::HeadSpec;
+use crate::stopping::Stopping;
+
+/// An int64 array of sample indices.
+type Indices<'py> = Bound<'py, PyArray1<i64>>;
+
+fn index_array<'py>(py: Python<'py>, v: &[usize]) -> Indices<'py> {
+    PyArray1::from_vec(py, v.iter().map(|&i| i as i64).collect())
+}
+
+fn train_error(e: actionmap_trainer::TrainError) -> PyErr {
+    error::error(e.to_string())
+}
 
 /// A features file: `features` `[N, T, H]` or `[N, H]`, `actions` `[N, T, D]`, optional `task`
 /// and `episode` ids; checked on open (presence, dtypes, shapes, finiteness) as `trainer fit`
@@ -111,6 +130,82 @@ impl Dataset {
             &[self.ds.h]
         };
         arrays::array(py, out, &arrays::shape(&[rows.len()], tail))
+    }
+
+    /// `trainer fit`'s split under `cfg` (`val_fraction`, `fraction`, `seed`): `(train, val)`
+    /// sample indices, int64; validation holds out whole episodes, stratified per task.
+    fn split<'py>(
+        &self,
+        py: Python<'py>,
+        cfg: PyRef<'_, FitConfig>,
+    ) -> (Indices<'py>, Indices<'py>) {
+        let c = &cfg.cfg;
+        let ds = &self.ds;
+        let s = actionmap_trainer::split::split(
+            &ds.task,
+            &ds.episode,
+            c.val_fraction,
+            c.fraction,
+            c.seed,
+        );
+        (index_array(py, &s.train), index_array(py, &s.val))
+    }
+
+    /// `trainer fit`'s head spec for this file under `cfg`: layout (the setting, else the
+    /// file's metadata, else inferred from D), gripper values, exact q01/q99 over the samples
+    /// `train`, grids and widths.
+    fn build_spec(&self, cfg: PyRef<'_, FitConfig>, train: Vec<i64>) -> PyResult<HeadSpec> {
+        let train = self.rows(train)?;
+        let spec =
+            actionmap_trainer::spec::build_spec(&self.ds, &cfg.cfg, &train).map_err(train_error)?;
+        HeadSpec::new(spec)
+    }
+
+    /// `trainer fit`'s validation of the head `spec` with parameters `params` on `rows` (in
+    /// batches of `batch`): `(mean loss, spatial MAE in robot units with the default decoder)`,
+    /// the numbers its budget rule watches.
+    fn validate(
+        &self,
+        py: Python<'_>,
+        spec: PyRef<'_, HeadSpec>,
+        params: PyReadonlyArray1<'_, f32>,
+        rows: Vec<i64>,
+        batch: usize,
+    ) -> PyResult<(f64, f64)> {
+        let rows = self.rows(rows)?;
+        let model = Model::from_params(spec.spec.clone(), params.as_array().to_vec())
+            .map_err(|e| error::core("params", e))?;
+        py.detach(|| actionmap_trainer::eval::loss_and_mae(&model, &self.ds, &rows, batch))
+            .map_err(train_error)
+    }
+
+    /// Writes `trainer fit --summary`'s JSON for a fit on this file with split `(train, val)`
+    /// that trained `steps` steps, kept `kept` (`(step, reason)`, from `FitConfig.kept`), ended
+    /// with the budget rule `stopping` and wrote `snapshots` (`(step, path)` pairs).
+    #[allow(clippy::too_many_arguments)]
+    fn write_summary(
+        &self,
+        path: PathBuf,
+        train: Vec<i64>,
+        val: Vec<i64>,
+        steps: usize,
+        kept: (usize, String),
+        stopping: PyRef<'_, Stopping>,
+        snapshots: Vec<(usize, PathBuf)>,
+    ) -> PyResult<()> {
+        let split = Split {
+            train: self.rows(train)?,
+            val: self.rows(val)?,
+        };
+        let outcome = Outcome {
+            steps,
+            kept,
+            stopping: &stopping.state,
+            snapshots: &snapshots,
+        };
+        Summary::new(&self.ds, &split, outcome)
+            .write(&path)
+            .map_err(train_error)
     }
 
     /// The action chunks of `rows` (all rows when None), `[len(rows), T, D]` robot units.

@@ -10,6 +10,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use crate::arrays::{self, floats, F32Array, Floats};
+use crate::config::{kind_name, kind_of};
 use crate::decode::{parse, with_scratch};
 use crate::error;
 use crate::grid::Grid;
@@ -133,15 +134,7 @@ impl HeadSpec {
         let layout: ActionLayout = layout
             .parse()
             .map_err(|e| error::core(&format!("layout {layout:?}"), e))?;
-        let kind = match kind {
-            "heatmap" => HeadKind::Heatmap,
-            "l1" => HeadKind::Regression,
-            other => {
-                return Err(error::error(format!(
-                    "kind {other:?}: expected \"heatmap\" or \"l1\""
-                )))
-            }
-        };
+        let kind = kind_of("kind", kind)?;
         let mut b = CoreSpec::builder(kind, layout)
             .norm(norms(&q01, &q99)?)
             .trans_shape(trans_grid)
@@ -198,10 +191,7 @@ impl HeadSpec {
     /// `"heatmap"` or `"l1"`.
     #[getter]
     fn kind(&self) -> &'static str {
-        match self.spec.kind {
-            HeadKind::Heatmap => "heatmap",
-            HeadKind::Regression => "l1",
-        }
+        kind_name(self.spec.kind)
     }
 
     /// The action layout, e.g. `"xyz rpy g"`.
