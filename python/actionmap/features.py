@@ -201,25 +201,26 @@ class FeaturesWriter:
 class FeaturesFile:
     """A features file for training in batches: opened by the host crate (`_native.Dataset`,
     memory-mapped, every tensor checked on open exactly as `trainer fit` checks it), rows handed
-    out as float32 torch tensors."""
+    out as float32 torch tensors. `native` is that `Dataset` (the trainer's split, head spec,
+    validation and summary for this file)."""
 
     def __init__(self, path):
         self.path = Path(path)
-        self._ds = _native.Dataset(self.path)
-        self.n, self.t, self.h, self.d = self._ds.n, self._ds.t, self._ds.h, self._ds.d
-        self.per_slot = self._ds.per_slot
-        self.task = np.asarray(self._ds.task, np.int64)
-        self.episode = np.asarray(self._ds.episode, np.int64)
-        self.metadata = self._ds.metadata
+        self.native = _native.Dataset(self.path)
+        self.n, self.t, self.h, self.d = self.native.n, self.native.t, self.native.h, self.native.d
+        self.per_slot = self.native.per_slot
+        self.task = np.asarray(self.native.task, np.int64)
+        self.episode = np.asarray(self.native.episode, np.int64)
+        self.metadata = self.native.metadata
 
     def features(self, rows):
         """Features of `rows`, `[len(rows), T, H]` or `[len(rows), H]`, a float32 torch tensor."""
         import torch
 
-        return torch.from_numpy(self._ds.features([int(i) for i in rows]))
+        return torch.from_numpy(self.native.features([int(i) for i in rows]))
 
     def actions(self, rows=None):
         """Actions `[len(rows), T, D]` (all rows by default), a float32 torch tensor."""
         import torch
 
-        return torch.from_numpy(self._ds.actions(None if rows is None else [int(i) for i in rows]))
+        return torch.from_numpy(self.native.actions(None if rows is None else [int(i) for i in rows]))

@@ -1,19 +1,25 @@
 """`python -m actionmap.torch.train` under `torchrun --nproc-per-node 2` (gloo, CPU): the ranks
-agree, the result loads in the core and decodes like `trainer predict`, and a resumed run
-reproduces an uninterrupted one."""
+agree, the result loads in the core and decodes like `trainer predict`, a resumed run reproduces
+an uninterrupted one (budget rule included), the rule stops and keeps what `trainer fit`'s does,
+the split is `trainer fit`'s, and every flag of `trainer fit` is accepted."""
 
+import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from safetensors.numpy import load_file
 
 import actionmap
+from actionmap._native import FitConfig
+from actionmap.torch import train
 
-from conftest import write_features
+from conftest import ROOT, write_features
 
 TORCHRUN = Path(sys.executable).parent / "torchrun"
 FLAGS = ["--batch", "8", "--hidden", "16", "--blocks", "1", "--trans-hidden", "8", "--trans-grid",
@@ -63,13 +69,90 @@ def test_two_ranks_train_one_head_the_core_loads(features, tmp_path, trainer):
     assert np.allclose(loaded.predict(x), pred["actions"], atol=1e-4)
 
 
-def test_resume_reproduces_the_uninterrupted_run(features, tmp_path):
+def summary_of(path):
+    return json.loads(Path(path).read_text())
+
+
+def test_resume_reproduces_the_uninterrupted_run_with_the_budget_rule(features, tmp_path):
+    # The rule validates every 2 steps; the checkpoint after step 4 carries its state (two
+    # validations, the best weights), so the resumed run keeps and reports what the straight one does.
+    rule = ["--patience", "3", "--metric", "loss", "--save-at", "4,8"]
     straight, resumed = tmp_path / "a.amap", tmp_path / "b.amap"
-    torchrun(features, "-o", straight, "--steps", "6", "--checkpoint-every", "0", *FLAGS)
-    torchrun(features, "-o", resumed, "--steps", "3", "--checkpoint-every", "3", *FLAGS)
-    assert (tmp_path / "b.amap.ckpt.pt").exists()
-    torchrun(features, "-o", resumed, "--steps", "6", "--checkpoint-every", "3", "--resume", *FLAGS)
+    torchrun(features, "-o", straight, "--steps", "8", "--checkpoint-every", "0", "--summary",
+             tmp_path / "a.json", *rule, *FLAGS)
+    torchrun(features, "-o", resumed, "--steps", "4", "--checkpoint-every", "4", *rule, *FLAGS)
+    st = torch.load(tmp_path / "b.amap.ckpt.pt", weights_only=False)
+    assert [v[0] for v in st["stopping"]["history"]] == [2, 4]
+    assert st["stopping"]["best_params"] is not None
+    torchrun(features, "-o", resumed, "--steps", "8", "--checkpoint-every", "4", "--resume",
+             "--summary", tmp_path / "b.json", *rule, *FLAGS)
     assert np.array_equal(actionmap.load(straight).params_array, actionmap.load(resumed).params_array)
+    a, b = summary_of(tmp_path / "a.json"), summary_of(tmp_path / "b.json")
+    # Snapshots are listed by the run that wrote them (as `trainer fit --resume` lists them).
+    assert [s["step"] for s in a.pop("snapshots")] == [4, 8] and [s["step"] for s in b.pop("snapshots")] == [8]
+    assert a == b and [v["step"] for v in a["validations"]] == [2, 4, 6, 8]
+    for step in (4, 8):
+        assert np.array_equal(actionmap.load(tmp_path / f"a.step{step}.amap").params_array,
+                              actionmap.load(tmp_path / f"b.step{step}.amap").params_array)
+
+
+def test_the_budget_rule_stops_and_keeps_what_trainer_fit_does(features, tmp_path, trainer):
+    # At --lr 0 the weights never change, so the validation metric never improves on its first
+    # value: the rule must stop after --patience validations and keep the first validated weights.
+    flags = ["--steps", "20", "--lr", "0", "--patience", "2", "--save-at", "8"]  # FLAGS: --eval-every 2
+    tiny = [f for f in FLAGS if f not in ("--lr", "3e-3")]
+    torchrun(features, "-o", tmp_path / "ddp.amap", "--summary", tmp_path / "ddp.json", *flags, *tiny)
+    trainer("fit", features, "-o", tmp_path / "fit.amap", "--summary", tmp_path / "fit.json",
+            *flags, *tiny)
+    ddp, fit = summary_of(tmp_path / "ddp.json"), summary_of(tmp_path / "fit.json")
+    assert (ddp["steps"], ddp["kept_step"], ddp["stopped_early"]) == (8, 2, True)
+    for key in ("steps", "kept_step", "stopped_early", "train_episodes", "val_episodes"):
+        assert ddp[key] == fit[key], key
+    assert [v["step"] for v in ddp["validations"]] == [v["step"] for v in fit["validations"]] == [2, 4, 6]
+    number = re.compile(r"\d+\.\d+")
+    assert number.sub("X", ddp["reason"]) == number.sub("X", fit["reason"])
+    assert "went on to step 8 for the --save-at snapshots only" in ddp["reason"]
+    assert [s["step"] for s in ddp["snapshots"]] == [8]
+    # The kept weights are the step-2 ones, which at --lr 0 are the initial and the last ones too.
+    assert np.array_equal(actionmap.load(tmp_path / "ddp.amap").params_array,
+                          actionmap.load(tmp_path / "ddp.step8.amap").params_array)
+
+
+def test_the_split_is_trainer_fits(tmp_path, trainer):
+    """Same file, seed and fractions: the same held-out episodes and training samples as
+    `trainer fit --summary`, in sample indices."""
+    data = ROOT / "data" / "metaworld-mt10.safetensors"
+    recipe = ["--fraction", "0.5", "--val-fraction", "0.25", "--seed", "3"]
+    tiny = ["--steps", "1", "--batch", "8", "--hidden", "16", "--blocks", "1", "--trans-hidden", "8",
+            "--trans-grid", "6x6x4", "--eval-every", "0", "--checkpoint-every", "0", "--quiet"]
+    fit = trainer("fit", data, "-o", tmp_path / "fit.amap", "--summary", tmp_path / "fit.json",
+                  *recipe, *tiny)
+    r = subprocess.run([sys.executable, "-m", "actionmap.torch.train", str(data), "-o",
+                        str(tmp_path / "ddp.amap"), "--summary", str(tmp_path / "ddp.json"),
+                        "--threads", "1", *recipe, *tiny], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    fit_json, ddp_json = summary_of(tmp_path / "fit.json"), summary_of(tmp_path / "ddp.json")
+    native = actionmap._native.Dataset(data)
+    episode = np.asarray(native.episode)
+    train, val = native.split(FitConfig("cpu", fraction=0.5, val_fraction=0.25, seed=3))
+    assert np.array_equal(np.flatnonzero(np.isin(episode, fit_json["train_episodes"])), train)
+    assert np.array_equal(np.flatnonzero(np.isin(episode, fit_json["val_episodes"])), val)
+    assert ddp_json["train_episodes"] == fit_json["train_episodes"]
+    assert ddp_json["val_episodes"] == fit_json["val_episodes"]
+    counts = re.compile(r"(\d+) train / (\d+) val samples")
+    assert counts.search(r.stderr).groups() == counts.search(fit.stderr).groups() == (str(len(train)), str(len(val)))
+    # The same head spec: layout, gripper values and q01/q99 of the same training samples.
+    assert actionmap.load(tmp_path / "ddp.amap").spec == actionmap.load(tmp_path / "fit.amap").spec
+
+
+def test_it_takes_every_flag_of_trainer_fit(trainer):
+    help_text = trainer("fit", "-h").stdout
+    fit_flags = set(re.findall(r"(?<![\w-])--[a-z][a-z-]*", help_text)) - {"--help"}
+    ddp_flags = {o for a in train.parser()._actions for o in a.option_strings}
+    assert fit_flags and fit_flags <= ddp_flags, sorted(fit_flags - ddp_flags)
+    presets = set(re.search(r"--preset <PRESET>.*?\[possible values: ([^\]]*)\]", help_text, re.S)
+                  .group(1).replace(" ", "").split(","))
+    assert presets == {name for name, _ in actionmap._native.PRESETS}
 
 
 def test_bad_flags_are_clear_errors(features, tmp_path):
@@ -79,3 +162,7 @@ def test_bad_flags_are_clear_errors(features, tmp_path):
     r = subprocess.run([sys.executable, "-m", "actionmap.torch.train", str(tmp_path / "missing.safetensors")],
                        capture_output=True, text=True)
     assert r.returncode == 1 and "missing.safetensors: No such file or directory" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "actionmap.torch.train", str(features), "-o",
+                        str(tmp_path / "x.amap"), "--eval-every", "5", "--save-at", "7"],
+                       capture_output=True, text=True)
+    assert r.returncode == 1 and "--save-at step 7 is not a positive multiple of --eval-every 5" in r.stderr
