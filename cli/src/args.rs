@@ -363,7 +363,6 @@ pub fn config(a: &FitArgs) -> FitConfig {
     set!(
         steps,
         batch,
-        lr,
         lr_end,
         schedule,
         warmup,
@@ -378,8 +377,11 @@ pub fn config(a: &FitArgs) -> FitConfig {
         patience,
         eval_every
     );
-    if a.lr.is_some() && a.lr_end.is_none() && c.schedule == Schedule::Constant {
-        c.lr_end = c.lr;
+    if let Some(lr) = a.lr {
+        match a.lr_end {
+            Some(_) => c.lr = lr,
+            None => c.set_lr(lr),
+        }
     }
     (c.pad, c.fraction, c.val_fraction, c.seed) = (a.pad, a.fraction, a.val_fraction, a.seed);
     (c.layout, c.gripper, c.quiet) = (a.layout, a.gripper, a.quiet);

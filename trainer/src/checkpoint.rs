@@ -214,12 +214,3 @@ pub fn decode(bytes: &[u8], path: &Path) -> Result<State, TrainError> {
         },
     })
 }
-
-/// Whether `state`'s epoch order is a permutation of the training samples `train`: anything
-/// else (a checkpoint of another split, or edited) would draw samples the split does not hold.
-pub fn samples_match(state: &State, train: &[usize]) -> bool {
-    let (mut a, mut b) = (state.order.clone(), train.to_vec());
-    a.sort_unstable();
-    b.sort_unstable();
-    a == b
-}

@@ -10,7 +10,7 @@ use actionmap_core::{ActionLayout, GripperMap};
 
 use crate::error::TrainError;
 use crate::optim::Schedule;
-use crate::stopping::Metric;
+use crate::stopping::{Metric, Stopping};
 
 /// A size and recipe preset (`--preset`): what it changes from [`FitConfig::default`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -204,6 +204,34 @@ impl FitConfig {
         c
     }
 
+    /// Sets the learning rate as `--lr` alone (no `--lr-end`) does: under the constant schedule
+    /// the end rate follows, so a preset's end rate cannot undo the flag.
+    pub fn set_lr(&mut self, lr: f32) {
+        self.lr = lr;
+        if self.schedule == Schedule::Constant {
+            self.lr_end = lr;
+        }
+    }
+
+    /// Whether the validation after `done` steps is one the budget rule reads (every
+    /// `eval_every` steps): a run capped early by `steps` and resumed then decides exactly as an
+    /// uninterrupted one.
+    pub fn is_rule_step(&self, done: usize) -> bool {
+        self.eval_every > 0 && done % self.eval_every == 0
+    }
+
+    /// Whether a fit validates after `done` steps: at the rule's steps and after the last.
+    pub fn validates_after(&self, done: usize) -> bool {
+        self.is_rule_step(done) || done == self.steps
+    }
+
+    /// Whether a fit whose budget rule is in state `stop` trains step `step` (0-based): once
+    /// the rule has fired the kept weights are fixed, and the run goes on only as far as the
+    /// last `save_at` snapshot (a learning curve past the budget the rule picked).
+    pub fn trains(&self, stop: &Stopping, step: usize) -> bool {
+        step < self.steps && (!stop.stopped || self.save_at.iter().any(|&s| s > step))
+    }
+
     /// Checks what no data set can fix: a batch of at least one sample (an empty one trains
     /// nothing yet "succeeds"), and `save_at` steps that are validation steps, so every
     /// snapshot has its validation metrics.
@@ -258,6 +286,38 @@ mod tests {
             (Schedule::Cosine, 1000, 3e-5)
         );
         assert_eq!(FitConfig::preset(Preset::Oft).batch, 64);
+        let (mut cpu, mut pi) = (cpu, pi);
+        cpu.set_lr(1e-3);
+        pi.set_lr(1e-4);
+        assert_eq!(
+            (cpu.lr, cpu.lr_end),
+            (1e-3, 1e-3),
+            "constant: the end rate follows"
+        );
+        assert_eq!(
+            (pi.lr, pi.lr_end),
+            (1e-4, 3e-5),
+            "cosine: the preset's end rate stays"
+        );
+    }
+
+    #[test]
+    fn validations_at_the_rule_steps_and_the_last_and_training_past_the_rule_only_for_snapshots() {
+        let mut c = FitConfig {
+            steps: 250,
+            eval_every: 100,
+            save_at: vec![200],
+            ..FitConfig::default()
+        };
+        let at: Vec<usize> = (1..=250).filter(|&d| c.validates_after(d)).collect();
+        assert_eq!(at, [100, 200, 250]);
+        assert!(c.is_rule_step(200) && !c.is_rule_step(250));
+        let mut stop = Stopping::default();
+        assert!(c.trains(&stop, 249) && !c.trains(&stop, 250));
+        stop.stopped = true;
+        assert!(c.trains(&stop, 199) && !c.trains(&stop, 200));
+        c.eval_every = 0;
+        assert!(!c.is_rule_step(100) && c.validates_after(250));
     }
 
     #[test]

@@ -42,6 +42,15 @@ impl Sampler {
     }
 }
 
+/// Whether the epoch order `order` holds exactly the training samples `train`: a sampler state
+/// of another split (or an edited one) would draw samples the split does not hold.
+pub fn same_samples(order: &[usize], train: &[usize]) -> bool {
+    let (mut a, mut b) = (order.to_vec(), train.to_vec());
+    a.sort_unstable();
+    b.sort_unstable();
+    a == b
+}
+
 /// Fisher-Yates with the core's generator.
 fn shuffle(v: &mut [usize], rng: &mut Rng) {
     for i in (1..v.len()).rev() {
@@ -69,5 +78,7 @@ mod tests {
             assert_eq!(s.next(3), copy.next(3));
         }
         assert_eq!(Sampler::new(vec![1, 2], 0).next(5).len(), 2);
+        assert!(same_samples(&s.order, &[16, 15, 14, 13, 12, 11, 10]));
+        assert!(!same_samples(&s.order, &[10, 11]));
     }
 }

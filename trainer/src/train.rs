@@ -11,7 +11,7 @@ use crate::config::FitConfig;
 use crate::error::TrainError;
 use crate::model::{Cache, Loss, Model};
 use crate::optim::{learning_rate, AdamW};
-use crate::sampler::Sampler;
+use crate::sampler::{same_samples, Sampler};
 use crate::spec::build_spec;
 use crate::split::{split, Split};
 use crate::stopping::{Metric, Stopping, Validation};
@@ -95,7 +95,7 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
     let resumed = match &cfg.checkpoint {
         Some(p) if cfg.resume && p.exists() => {
             let st = checkpoint::load(p)?;
-            if st.model.spec != spec || !checkpoint::samples_match(&st, &sp.train) {
+            if st.model.spec != spec || !same_samples(&st.order, &sp.train) {
                 return Err(TrainError::Config(format!(
                     "{}: checkpoint was written for another head or data set; remove it or drop --resume",
                     p.display()
@@ -145,9 +145,7 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
     let mut snapshots = Vec::new();
     let mut done = first;
     for step in first..cfg.steps {
-        // Once the rule has fired the kept weights are fixed; the run goes on only as far as
-        // the last `save_at` snapshot (a learning curve past the budget the rule picked).
-        if stop.stopped && !cfg.save_at.iter().any(|&s| s > step) {
+        if !cfg.trains(&stop, step) {
             break;
         }
         let idx = sampler.next(cfg.batch);
@@ -172,12 +170,9 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
         opt.step(&mut model.params, &grads, lr);
         done = step + 1;
         let last = done == cfg.steps;
-        // Only the regular validations feed the budget rule: a run capped early by `--steps`
-        // and resumed then decides exactly as an uninterrupted one.
-        let regular = cfg.eval_every > 0 && done % cfg.eval_every == 0;
-        let val = if !sp.val.is_empty() && (last || regular) {
+        let val = if !sp.val.is_empty() && cfg.validates_after(done) {
             let v = validate(&model, ds, &sp.val, cfg.batch, done)?;
-            if regular && !stop.stopped {
+            if cfg.is_rule_step(done) && !stop.stopped {
                 stop.observe(v, &model.params, cfg.metric, cfg.patience);
             }
             Some(v.loss)
@@ -245,9 +240,7 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
     }
     bar.finish();
     let (kept_step, reason) = kept(cfg, &stop, done);
-    if cfg.patience > 0 && !stop.best_params.is_empty() {
-        model.params.clone_from(&stop.best_params);
-    }
+    model.params = kept_params(cfg, &stop, &model.params).to_vec();
     Ok(Fitted {
         model,
         split: sp,
@@ -281,6 +274,16 @@ pub fn kept(cfg: &FitConfig, stop: &Stopping, done: usize) -> (usize, String) {
         reason += &format!("; went on to step {done} for the --save-at snapshots only");
     }
     (step, reason)
+}
+
+/// The weights a fit keeps: the best validation's under the budget rule (`patience` > 0, once
+/// it has validated), else the `last` ones.
+pub fn kept_params<'a>(cfg: &FitConfig, stop: &'a Stopping, last: &'a [f32]) -> &'a [f32] {
+    if cfg.patience > 0 && !stop.best_params.is_empty() {
+        &stop.best_params
+    } else {
+        last
+    }
 }
 
 fn kept_before_snapshots(cfg: &FitConfig, stop: &Stopping, done: usize) -> (usize, String) {
