@@ -208,6 +208,17 @@ class FitConfig:
         """`trainer fit`'s learning rate at step `step` (0-based)."""
     def kept(self, stopping: "Stopping", done: int) -> tuple[int, str]:
         """The step whose weights a fit of `done` steps keeps, and why."""
+    def init_params(self, spec: HeadSpec) -> F32:
+        """`trainer fit`'s initial parameters of `spec` for this seed (`tensors()` order)."""
+    def is_rule_step(self, done: int) -> bool:
+        """Whether the validation after `done` steps is one the budget rule reads."""
+    def validates_after(self, done: int) -> bool:
+        """Whether a fit validates after `done` steps (the rule's steps and the last)."""
+    def trains(self, stopping: "Stopping", step: int) -> bool:
+        """Whether a fit trains step `step` (0-based): until the rule fires, then only as far
+        as the last `save_at` snapshot."""
+    def kept_params(self, stopping: "Stopping", last: F32) -> F32:
+        """The weights a fit keeps: the rule's best under `patience` > 0, else `last`."""
 
 class Sampler:
     """`trainer fit`'s batch order: seeded epochs over the training samples."""
@@ -219,6 +230,8 @@ class Sampler:
         """`order`, `cursor`, `rng`: everything to resume the same stream."""
     @staticmethod
     def from_state(order: npt.NDArray[np.int64], cursor: int, rng: int) -> "Sampler": ...
+    def draws_from(self, train: npt.NDArray[np.int64]) -> bool:
+        """Whether its epochs are over exactly the training samples `train`."""
     def __len__(self) -> int: ...
 
 class Stopping:

@@ -5,13 +5,16 @@ use std::path::PathBuf;
 
 use actionmap_core::spec::HeadKind;
 use actionmap_core::{ActionLayout, GripperMap};
+use actionmap_trainer::model::Model;
 use actionmap_trainer::optim::{learning_rate, Schedule};
 use actionmap_trainer::stopping::Metric;
 use actionmap_trainer::{FitConfig as Config, Preset};
+use numpy::{PyArray1, PyReadonlyArray1};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use crate::error;
+use crate::spec::HeadSpec;
 use crate::stopping::Stopping;
 
 /// A training configuration: a preset's (`trainer fit --preset`) with explicit settings over it.
@@ -143,18 +146,24 @@ impl FitConfig {
     fn new(preset: &str, settings: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
         let p = preset.parse::<Preset>().map_err(error::error)?;
         let mut cfg = Config::preset(p);
-        let (mut lr, mut lr_end) = (false, false);
+        let (mut lr, mut lr_end) = (None, false);
         for (k, v) in settings.into_iter().flat_map(|d| d.iter()) {
             if v.is_none() {
                 continue;
             }
             let key: String = k.extract()?;
-            lr |= key == "lr";
             lr_end |= key == "lr_end";
+            if key == "lr" {
+                lr = Some(
+                    v.extract::<f32>()
+                        .map_err(|e| error::error(format!("lr: {e}")))?,
+                );
+            }
             set(&mut cfg, &key, &v)?;
         }
-        if lr && !lr_end && cfg.schedule == Schedule::Constant {
-            cfg.lr_end = cfg.lr;
+        // After every setting: the schedule decides whether the end rate follows.
+        if let (Some(lr), false) = (lr, lr_end) {
+            cfg.set_lr(lr);
         }
         cfg.check().map_err(|e| error::error(e.to_string()))?;
         Ok(FitConfig { cfg })
@@ -194,6 +203,47 @@ impl FitConfig {
     fn learning_rate(&self, step: usize) -> f32 {
         let c = &self.cfg;
         learning_rate(c.schedule, c.lr, c.lr_end, c.warmup, step, c.steps)
+    }
+
+    /// `trainer fit`'s initial parameters of the head `spec` for this configuration's seed,
+    /// float32 in `HeadSpec.tensors()` order.
+    fn init_params<'py>(
+        &self,
+        py: Python<'py>,
+        spec: PyRef<'_, HeadSpec>,
+    ) -> PyResult<Bound<'py, PyArray1<f32>>> {
+        let model =
+            Model::init(spec.spec.clone(), self.cfg.seed).map_err(|e| error::core("spec", e))?;
+        Ok(PyArray1::from_vec(py, model.params))
+    }
+
+    /// Whether the validation after `done` steps is one the budget rule reads.
+    fn is_rule_step(&self, done: usize) -> bool {
+        self.cfg.is_rule_step(done)
+    }
+
+    /// Whether a fit validates after `done` steps: at the rule's steps and after the last.
+    fn validates_after(&self, done: usize) -> bool {
+        self.cfg.validates_after(done)
+    }
+
+    /// Whether a fit whose budget rule is `stopping` trains step `step` (0-based): all `steps`
+    /// until the rule fires, then only as far as the last `save_at` snapshot.
+    fn trains(&self, stopping: PyRef<'_, Stopping>, step: usize) -> bool {
+        self.cfg.trains(&stopping.state, step)
+    }
+
+    /// The weights a fit keeps: the budget rule's best (`patience` > 0, once it has
+    /// validated), else `last`.
+    fn kept_params<'py>(
+        &self,
+        py: Python<'py>,
+        stopping: PyRef<'_, Stopping>,
+        last: PyReadonlyArray1<'_, f32>,
+    ) -> Bound<'py, PyArray1<f32>> {
+        let last = last.as_array().to_vec();
+        let kept = actionmap_trainer::train::kept_params(&self.cfg, &stopping.state, &last);
+        PyArray1::from_slice(py, kept)
     }
 
     /// The step whose weights a fit of `done` steps keeps under the budget rule's state

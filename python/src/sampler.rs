@@ -2,7 +2,7 @@
 //! batches `trainer fit` draws for the same training samples and seed.
 
 use actionmap_core::synth::Rng;
-use actionmap_trainer::sampler::Sampler as Order;
+use actionmap_trainer::sampler::{same_samples, Sampler as Order};
 use numpy::{PyArray1, PyReadonlyArray1};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -73,6 +73,12 @@ impl Sampler {
                 rng: Rng::new(rng),
             },
         })
+    }
+
+    /// Whether this sampler's epochs are over exactly the training samples `train` (a resumed
+    /// run checks its checkpoint's sampler against the split).
+    fn draws_from(&self, train: PyReadonlyArray1<'_, i64>) -> PyResult<bool> {
+        Ok(same_samples(&self.order.order, &indices(&train, "train")?))
     }
 
     /// Training samples per epoch.
