@@ -109,11 +109,16 @@ class _Head(nn.Module):
         """The head of a weights file (`.amap`)."""
         native = Head.load(path)
         module = cls(native.spec)
-        state = {k: torch.from_numpy(v) for k, v in native.state_dict().items()}
-        # The bin-center buffers come from the spec, which the module already holds.
-        state.update({k: v for k, v in module.state_dict().items() if k.endswith("_centers")})
-        module.load_state_dict(state, strict=True)
+        module.load_params(native.params_array)
         return module
+
+    def load_params(self, params: np.ndarray) -> None:
+        """Sets the parameters from a flat float32 vector in `HeadSpec.tensors()` order (a
+        weights file's payload, `FitConfig.init_params`), checked against the spec by the core."""
+        state = {k: torch.from_numpy(v) for k, v in Head(self.spec, params).state_dict().items()}
+        # The bin-center buffers come from the spec, which the module already holds.
+        state.update({k: v for k, v in self.state_dict().items() if k.endswith("_centers")})
+        self.load_state_dict(state, strict=True)
 
     @classmethod
     def from_state_dict(cls, source, spec: HeadSpec | None = None) -> "_Head":

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import gc
 import os
 import sys
 import time
@@ -168,6 +169,10 @@ def main(argv=None) -> int:
         return 1
     finally:
         if world > 1:
+            # The DDP wrapper sits in reference cycles: left to the interpreter's exit, its
+            # gloo threads outlived the process group and the rank aborted ("terminate called
+            # without an active exception"). Free it while the group is still there.
+            gc.collect()
             dist.destroy_process_group()
 
 
@@ -180,8 +185,10 @@ def train(a: argparse.Namespace, rank: int, world: int, device: torch.device) ->
     if len(train_idx) == 0:
         raise ActionMapError(f"{data.path}: no training samples after the split")
     spec = data.native.build_spec(cfg, train_idx.tolist())
-    torch.manual_seed(cfg.seed)
-    module = head_for(spec).to(device)
+    # `trainer fit`'s initial weights for the seed: the same starting point, not torch's draw.
+    module = head_for(spec)
+    module.load_params(cfg.init_params(spec))
+    module = module.to(device)
     opt = torch.optim.AdamW(module.parameters(), lr=cfg.lr, betas=(0.9, 0.999), eps=1e-8,
                             weight_decay=cfg.weight_decay)
     sampler, stopping = Sampler(train_idx, cfg.seed), Stopping()
@@ -189,7 +196,7 @@ def train(a: argparse.Namespace, rank: int, world: int, device: torch.device) ->
     first, curve = 0, []
     if cfg.resume and ckpt.exists():
         st = torch.load(ckpt, map_location=device, weights_only=False)
-        if st["spec"] != spec.to_json() or len(st["sampler"]["order"]) != len(train_idx):
+        if st["spec"] != spec.to_json() or not Sampler.from_state(**st["sampler"]).draws_from(train_idx):
             raise ActionMapError(f"{ckpt}: checkpoint was written for another head or data set; "
                                  "remove it or drop --resume")
         module.load_state_dict(st["model"])
@@ -201,9 +208,7 @@ def train(a: argparse.Namespace, rank: int, world: int, device: torch.device) ->
     save_at, snapshots = cfg.save_at, []
     start, done = time.time(), first
     for step in range(first, cfg.steps):
-        # As `trainer fit`: once the rule has fired the kept weights are fixed; the run goes on
-        # only as far as the last --save-at snapshot.
-        if stopping.stopped and not any(s > step for s in save_at):
+        if not cfg.trains(stopping, step):
             break
         idx = sampler.next(cfg.batch)
         mine = idx[rank * per_rank:(rank + 1) * per_rank] if len(idx) == cfg.batch else idx[rank::world]
@@ -222,13 +227,11 @@ def train(a: argparse.Namespace, rank: int, world: int, device: torch.device) ->
             dist.all_reduce(loss)
             loss /= world
         done = step + 1
-        # Only the regular validations feed the budget rule (as `trainer fit`'s).
-        regular = cfg.eval_every > 0 and done % cfg.eval_every == 0
         val = None
-        if len(val_idx) and (done == cfg.steps or regular):
+        if len(val_idx) and cfg.validates_after(done):
             params = module.flat_params()
             val, mae = validate(data, spec, params, val_idx, cfg.batch, device, rank, world)
-            if regular and not stopping.stopped:
+            if cfg.is_rule_step(done) and not stopping.stopped:
                 # Only rank 0 writes the result, so only it keeps the best weights.
                 stopping.observe(cfg, done, val, mae, params if rank == 0 else None)
         if done in save_at and rank == 0:
@@ -259,8 +262,7 @@ def train(a: argparse.Namespace, rank: int, world: int, device: torch.device) ->
         np.save(a.rank_params / f"rank{rank}.npy", params)
     if rank == 0:
         kept = cfg.kept(stopping, done)
-        if cfg.patience > 0 and stopping.best_params is not None:
-            params = stopping.best_params
+        params = cfg.kept_params(stopping, params)
         _native.Head(spec, params).save(a.output)
         print(f"wrote {a.output} ({len(params)} parameters, {len(train_idx)} train / {len(val_idx)} val "
               f"samples, {world} rank{'s' if world > 1 else ''})", file=sys.stderr)
