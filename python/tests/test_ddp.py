@@ -73,6 +73,31 @@ def summary_of(path):
     return json.loads(Path(path).read_text())
 
 
+@pytest.mark.parametrize("head", ["heatmap", "l1"])
+def test_two_ranks_train_the_weights_trainer_fit_trains(features, tmp_path, trainer, head):
+    """The same flags give `trainer fit`'s run: its initial weights, split, spec, batches,
+    schedule (cosine after a warm-up), AdamW with weight decay and loss, so the two ranks end
+    on its weights and validations up to float summation order. A recipe piece that differed
+    (a batch drawn otherwise, another learning rate, torch's own initialization) moves the
+    weights by about the learning rate per step, orders of magnitude past the tolerance."""
+    flags = ["--head", head, "--steps", "8", "--schedule", "cosine", "--warmup", "2", "--lr-end",
+             "1e-3", "--weight-decay", "0.01", *FLAGS]  # FLAGS: --eval-every 2
+    torchrun(features, "-o", tmp_path / "ddp.amap", "--summary", tmp_path / "ddp.json", *flags)
+    trainer("fit", features, "-o", tmp_path / "fit.amap", "--summary", tmp_path / "fit.json", *flags)
+    ddp, fit = actionmap.load(tmp_path / "ddp.amap"), actionmap.load(tmp_path / "fit.amap")
+    assert ddp.spec == fit.spec
+    init = FitConfig(head=head).init_params(fit.spec)
+    moved = np.abs(fit.params_array - init).max()
+    gap = np.abs(ddp.params_array - fit.params_array).max()
+    print(f"{head}: largest gap {gap:.3g}, largest move {moved:.3g}")
+    assert moved > 1e-2 and gap < 1e-3 * moved, (gap, moved)
+    a, b = summary_of(tmp_path / "ddp.json"), summary_of(tmp_path / "fit.json")
+    assert [v["step"] for v in a["validations"]] == [v["step"] for v in b["validations"]] == [2, 4, 6, 8]
+    for va, vb in zip(a["validations"], b["validations"]):
+        assert va["loss"] == pytest.approx(vb["loss"], rel=1e-4)
+        assert va["mae"] == pytest.approx(vb["mae"], rel=1e-3)
+
+
 def test_resume_reproduces_the_uninterrupted_run_with_the_budget_rule(features, tmp_path):
     # The rule validates every 2 steps; the checkpoint after step 4 carries its state (two
     # validations, the best weights), so the resumed run keeps and reports what the straight one does.

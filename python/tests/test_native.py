@@ -189,7 +189,10 @@ def test_stubs_and_docstrings_cover_the_native_module():
         return out | {n.target.id for n in body if isinstance(n, ast.AnnAssign)}
 
     assert {n for n in dir(_native) if not n.startswith("_")} == names(tree.body)
-    classes = {c.name: names(c.body) - {"__init__"} for c in tree.body if isinstance(c, ast.ClassDef)}
+    # Dunder methods (`__init__`, `__len__`, `__getattr__`) are in the stubs for the type checker
+    # only: the check covers the public members and their docstrings.
+    classes = {c.name: {n for n in names(c.body) if not n.startswith("_")}
+               for c in tree.body if isinstance(c, ast.ClassDef)}
     for name in names(tree.body) - {"ABLATION", "FORMAT_VERSION"}:
         obj = getattr(_native, name)
         assert obj.__doc__, name

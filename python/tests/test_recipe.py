@@ -1,10 +1,14 @@
 """The trainer's recipe through the native module: presets and settings (`FitConfig`), the
-learning-rate schedule, the batch order (`Sampler`) and the budget rule (`Stopping`)."""
+initial weights, the learning-rate schedule, the loop's rules, the batch order (`Sampler`) and
+the budget rule (`Stopping`)."""
 
 import numpy as np
 import pytest
 
+import actionmap
 from actionmap._native import PRESETS, ActionMapError, FitConfig, Sampler, Stopping
+
+from conftest import write_features
 
 
 def test_presets_are_the_trainers():
@@ -72,3 +76,45 @@ def test_the_budget_rule_says_improved_wait_stop_and_keeps_the_best():
     assert by_loss.best_validation["step"] == 1 and by_loss.best_params is None
     with pytest.raises(ActionMapError, match="best validation"):
         Stopping.from_state([], 0, None, False)
+
+
+def test_init_params_are_trainer_fits_initial_weights(tmp_path, trainer):
+    # At --lr 0 AdamW moves nothing: the weights one step of `trainer fit` writes are its
+    # initial ones, which the DDP trainer starts from.
+    rng = np.random.default_rng(1)
+    x = rng.standard_normal((16, 2, 6)).astype(np.float32)
+    a = np.tanh(rng.standard_normal((16, 2, 4))).astype(np.float32)
+    episode = np.repeat(np.arange(8), 2)
+    data = write_features(tmp_path / "f.safetensors", x, a, layout="xyz g", task=episode % 2,
+                          episode=episode)
+    for head, seed in [("heatmap", 5), ("l1", 0)]:
+        out = tmp_path / f"{head}.amap"
+        trainer("fit", data, "-o", out, "--head", head, "--seed", seed, "--steps", "1", "--lr", "0",
+                "--hidden", "16", "--blocks", "1", "--trans-hidden", "8", "--trans-grid", "6x6x4",
+                "--eval-every", "0", "--checkpoint-every", "0", "--quiet")
+        fitted = actionmap.load(out)
+        init = FitConfig(head=head, seed=seed).init_params(fitted.spec)
+        assert np.array_equal(init, fitted.params_array), head
+        assert not np.array_equal(init, FitConfig(head=head, seed=seed + 1).init_params(fitted.spec))
+
+
+def test_the_loop_rules_are_trainer_fits():
+    c = FitConfig(steps=250, eval_every=100, save_at=[200], snapshot="head.amap", patience=2)
+    assert [d for d in range(1, 251) if c.validates_after(d)] == [100, 200, 250]
+    assert c.is_rule_step(200) and not c.is_rule_step(250)
+    running = Stopping()
+    assert c.trains(running, 249) and not c.trains(running, 250)
+    best = np.ones(3, np.float32)
+    stopped = Stopping.from_state([(100, 1.0, 0.5), (200, 2.0, 0.7)], 0, best, True)
+    assert c.trains(stopped, 199) and not c.trains(stopped, 200), "on only for the snapshot"
+    last = np.zeros(3, np.float32)
+    assert np.array_equal(c.kept_params(stopped, last), best)
+    assert np.array_equal(FitConfig().kept_params(stopped, last), last), "no rule: the last weights"
+    assert np.array_equal(c.kept_params(Stopping(), last), last), "nothing validated yet"
+
+
+def test_the_sampler_knows_the_samples_it_draws_from():
+    s = Sampler(np.arange(5, 9), seed=0)
+    s.next(3)
+    back = Sampler.from_state(**s.state())
+    assert back.draws_from(np.array([8, 7, 6, 5])) and not back.draws_from(np.arange(5, 8))
