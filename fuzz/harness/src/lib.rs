@@ -9,7 +9,7 @@
 //! NaN or an out-of-grid point, rejects an input it must accept, or accepts one it must reject.
 
 use actionmap_core::coherence::{choose, product_of_experts, MAX_SLOTS};
-use actionmap_core::error::Error;
+use actionmap_core::error::{Error, What};
 use actionmap_core::format::{self, File, MAGIC, PREAMBLE, VERSION};
 use actionmap_core::layout::MAX_DIM;
 use actionmap_core::math::Exp;
@@ -182,16 +182,30 @@ fn regress_and_decode(head: &Head<'_>) {
     assert!(no_heatmaps.is_err(), "a regression head ran a heatmap slot");
     for row in out.chunks_exact(dim) {
         match s.decode_regression(row) {
-            // Regressed values are not bounded by a grid: only moderate ones must stay finite.
-            Ok(a) => check_decoded(
-                s,
-                "decode_regression",
-                &a,
-                row.iter().all(|u| u.abs() <= 1e6),
-            ),
-            Err(Error::NonFinite { index, .. }) => {
+            // An output that overflows in robot units is refused, so what decodes is finite.
+            Ok(a) => {
+                check_decoded(s, "decode_regression", &a, true);
+                assert!(
+                    all_finite(a.as_slice()),
+                    "decode_regression gave {a:?} for {row:?}"
+                );
+            }
+            Err(Error::NonFinite {
+                what: What::Output,
+                index,
+            }) => {
                 assert!(!row[index].is_finite(), "decode_regression: finite {row:?}");
             }
+            // A finite output beyond f32 in robot units, never the gripper (it is not scaled).
+            Err(Error::NonFinite {
+                what: What::Action,
+                index,
+            }) => assert!(
+                Some(index) != s.layout.grip()
+                    && row[index].is_finite()
+                    && !s.norm[index].denormalize(row[index]).is_finite(),
+                "decode_regression: dimension {index} of {row:?} does not overflow"
+            ),
             Err(e) => panic!("decode_regression of a forward pass: {e}"),
         }
     }
@@ -276,6 +290,12 @@ fn forward_and_decode(head: &Head<'_>) {
             "decode_chunk({}): {e}",
             s.decoder
         ),
+        // NaN or infinite parameters in the file give non-finite logits.
+        Err(e @ Error::NonFinite { .. }) => assert!(
+            !all_finite(&trans) || !all_finite(&rot) || !all_finite(&grip),
+            "decode_chunk({}) of finite logits: {e}",
+            s.decoder
+        ),
         Err(e) => panic!("decode_chunk({}) of a forward pass: {e}", s.decoder),
     }
     for t in 0..s.chunk() {
@@ -295,6 +315,11 @@ fn forward_and_decode(head: &Head<'_>) {
             }
         }
     }
+}
+
+/// No NaN or infinity in `z`.
+fn all_finite(z: &[f32]) -> bool {
+    z.iter().all(|x| x.is_finite())
 }
 
 /// The same floats bit for bit, except that any NaN equals any NaN: which operand's payload a
@@ -318,9 +343,8 @@ fn check_action(
     match s.decode_action(d, SlotLogits { trans, rot, grip }, topk) {
         Ok(a) => check_decoded(s, &format!("decode_action({d})"), &a, true),
         Err(Error::NonFinite { .. }) => {
-            let finite = |z: &[f32]| z.iter().all(|x| x.is_finite());
             assert!(
-                !(finite(trans) && finite(rot) && finite(grip)),
+                !(all_finite(trans) && all_finite(rot) && all_finite(grip)),
                 "decode_action({d}) reported a non-finite logit among finite ones"
             );
         }
@@ -340,7 +364,7 @@ fn check_decoded(s: &HeadSpec, what: &str, a: &Action, bounded: bool) {
     let v = a.as_slice();
     assert_eq!(v.len(), s.layout.dim());
     assert!(
-        v.iter().all(|x| !x.is_nan()) && (v.iter().all(|x| x.is_finite()) || !(bounded && sane(s))),
+        v.iter().all(|x| !x.is_nan()) && (all_finite(v) || !(bounded && sane(s))),
         "{what} gave a non-finite action {v:?}"
     );
     assert_eq!(a.gripper.is_some(), s.layout.grip().is_some());
@@ -562,7 +586,7 @@ pub fn decode_logits(data: &[u8]) {
     let mut z = input.logits.clone();
     z.resize(bins, 0.0);
     let k = usize::from(input.k);
-    let finite = z.iter().all(|x| x.is_finite());
+    let finite = all_finite(&z);
     // The reference order; only consulted when the library accepted the logits (all finite).
     let order = if finite { naive_order(&z) } else { Vec::new() };
     if input.small_scratch {
@@ -682,7 +706,7 @@ fn check_wrong_length<const K: usize, const M: usize>(
 fn must_accept<const K: usize>(grid: &Grid3, d: &Decoder, z: &[f32]) -> bool {
     d.validate().is_ok()
         && z.len() == grid.bins()
-        && z.iter().all(|x| x.is_finite())
+        && all_finite(z)
         && !needs_more_than::<K>(d, z.len())
 }
 
@@ -770,7 +794,7 @@ fn check_select<const K: usize, const M: usize>(
     k: usize,
     topk: &mut TopK<K, M>,
 ) {
-    let finite = z.iter().all(|x| x.is_finite());
+    let finite = all_finite(z);
     // Also the largest k the scratch holds, so the heap and tie paths run on every input.
     for k in [k, K.min(z.len())] {
         let valid = finite && (1..=K.min(z.len())).contains(&k);
