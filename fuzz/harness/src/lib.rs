@@ -414,7 +414,7 @@ pub const LOGITS_HEADER: usize = 19;
 /// | 0 | decoder: bits 0-1 `topk`/`softargmax`/`mean`/`argmax`, bit 2 fast `exp`, bit 3 tiny scratch, bits 4-5 the family: 0 those four, 1 `mode`, 2 `chain`, 3 `chain:...:carry` |
 /// | 1..3 | k, u16 LE |
 /// | 3..7 | temperature, f32 LE |
-/// | 7..10 | bins per axis, `(b & 15) + 1`; bit 7 makes the axis periodic; bits 4-6 of byte 7 pick the chain's S ([`SMOOTHS`]) |
+/// | 7..10 | bins per axis, `(b & 15) + 1`; bit 7 makes the axis periodic; bits 4-6 of byte 7 pick the chain's S ([`SMOOTHS`]), bits 4-6 of bytes 8 and 9 (low, high) the decoder of the ablation checked beside the input's ([`LogitsInput::ablation`]) |
 /// | 10 | bounds: below 0x80 `[-(1 + pad), 1 + pad]` with `pad = (b & 15) / 10`, else raw; bits 4-6 pick the mode radius ([`RADII`]) |
 /// | 11..19 | raw `lo`, `hi`, f32 LE |
 /// | 19.. | logits, f32 LE (zero-padded or cut to the grid's size) |
@@ -428,6 +428,8 @@ pub struct LogitsInput {
     pub radius: u8,
     /// Index into [`SMOOTHS`].
     pub smooth: u8,
+    /// Which decoder of [`ABLATION`] (index mod its length) also decodes the logits.
+    pub ablation: u8,
     /// micromath's `exp`.
     pub fast: bool,
     /// Decode with a `TopK<16, 4>` instead of the default scratch.
@@ -477,6 +479,7 @@ impl LogitsInput {
             family: (h[0] >> 4) & 3,
             radius: (h[10] >> 4) & 7,
             smooth: (h[7] >> 4) & 7,
+            ablation: ((h[8] >> 4) & 7) | ((h[9] >> 4) & 7) << 3,
             fast: h[0] & 4 != 0,
             small_scratch: h[0] & 8 != 0,
             k: u16::from_le_bytes([h[1], h[2]]),
@@ -499,9 +502,9 @@ impl LogitsInput {
         ];
         b.extend_from_slice(&self.k.to_le_bytes());
         b.extend_from_slice(&self.temperature.to_le_bytes());
-        for (a, (&n, &p)) in self.bins.iter().zip(&self.periodic).enumerate() {
-            let smooth = if a == 0 { (self.smooth & 7) << 4 } else { 0 };
-            b.push((n.clamp(1, 16) - 1) | u8::from(p) << 7 | smooth);
+        let high = [self.smooth, self.ablation, self.ablation >> 3];
+        for ((&n, &p), &x) in self.bins.iter().zip(&self.periodic).zip(&high) {
+            b.push((n.clamp(1, 16) - 1) | u8::from(p) << 7 | (x & 7) << 4);
         }
         let (lo, hi) = self.bounds.unwrap_or((0.0, 0.0));
         let radius = (self.radius & 7) << 4;
@@ -516,6 +519,11 @@ impl LogitsInput {
             b.extend_from_slice(&z.to_le_bytes());
         }
         b
+    }
+
+    /// The decoder of the paper's ablation the input picks.
+    pub fn ablation(&self) -> Decoder {
+        ABLATION[usize::from(self.ablation) % ABLATION.len()]
     }
 
     /// The decoder the input names (not validated).
@@ -604,10 +612,9 @@ pub fn decode_logits(data: &[u8]) {
         }
         check_decode(&grid, &d, &z, &mut topk);
         check_select(&z, &order, k, &mut topk);
-        // Every decoder of the ablation on the same logits.
-        for a in ABLATION {
-            check_decode(&grid, &a, &z, &mut topk);
-        }
+        // One decoder of the ablation on the same logits, the one the input picks: all eleven
+        // on every input made a 16^3 grid cost 24 decodes and confidences.
+        check_decode(&grid, &input.ablation(), &z, &mut topk);
         check_chain(&grid, &d, &z, &mut topk);
     }
     match argmax(&z) {

@@ -88,6 +88,7 @@ fn logits_seeds() -> Vec<Vec<u8>> {
         family: 0,
         radius: 3,
         smooth: 2,
+        ablation: 0,
         fast: false,
         small_scratch: false,
         k: 10,
@@ -170,10 +171,19 @@ fn logits_seeds() -> Vec<Vec<u8>> {
             smooth: 7,
             bins: [16, 16, 1],
             logits: wave(256),
-            ..base
+            ..base.clone()
         },
     ];
-    cases.iter().map(LogitsInput::to_bytes).collect()
+    // Each decoder of the ablation picked once, beside the default.
+    let ablation = (0u8..).take(ABLATION.len()).map(|ablation| LogitsInput {
+        ablation,
+        ..base.clone()
+    });
+    cases
+        .into_iter()
+        .chain(ablation)
+        .map(|c| c.to_bytes())
+        .collect()
 }
 
 fn spec_seeds() -> Vec<Vec<u8>> {
