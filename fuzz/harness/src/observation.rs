@@ -12,6 +12,7 @@ use std::sync::OnceLock;
 use actionmap_core::spec::HeadKind;
 use actionmap_core::{ActionLayout, AxisNorm, HeadSpec, InputMode};
 use actionmap_server::message::features;
+use actionmap_server::scan::MAX_DEPTH;
 use actionmap_server::{Policy, RequestError};
 use rmpv::ValueRef;
 
@@ -40,6 +41,11 @@ fn policy() -> &'static Policy {
         Policy::new(s, params, None).unwrap_or_else(|e| panic!("the target's policy: {e}"))
     })
 }
+
+/// rmpv's depth budget for the reference decode: one level deeper than the server reads.
+/// rmpv spends two units on each container and three on a leaf (a string: the value, its
+/// text, its bytes), so a budget of 64 could not read the 32 levels the server accepts.
+const REFERENCE_DEPTH: usize = 2 * (MAX_DEPTH + 1) + 3;
 
 /// The floats under [`KEY`] by the reference decode, if it is an ndarray there.
 fn reference_floats<'a>(value: &ValueRef<'a>) -> Option<Vec<f64>> {
@@ -110,7 +116,7 @@ pub fn observation(data: &[u8]) {
     let policy = policy();
     let ours = features(data, KEY, policy);
     let mut rest = data;
-    let reference = rmpv::decode::read_value_ref_with_max_depth(&mut rest, 64)
+    let reference = rmpv::decode::read_value_ref_with_max_depth(&mut rest, REFERENCE_DEPTH)
         .ok()
         .filter(|_| rest.is_empty());
     match (&ours, &reference) {

@@ -12,6 +12,7 @@ use actionmap_core::{
     format, ActionLayout, Axis, AxisNorm, Decoder, Grid3, HeadSpec, InputMode, ABLATION,
 };
 use actionmap_fuzz_harness::{observation, run, LogitsInput, TARGETS};
+use actionmap_server::scan::MAX_DEPTH;
 use actionmap_trainer::checkpoint::{self, State};
 use actionmap_trainer::model::Model;
 use actionmap_trainer::optim::AdamW;
@@ -255,6 +256,21 @@ fn observation_seeds() -> Vec<Vec<u8>> {
         .collect();
     let mut nan = f4.clone();
     nan[4..8].copy_from_slice(&f32::NAN.to_le_bytes());
+    // Valid features beside a value that makes the message `levels` containers deep (the
+    // observation map the first): the server reads MAX_DEPTH levels and refuses one more.
+    let nested = |levels: usize| {
+        let mut deep = Value::from("deep");
+        for _ in 1..levels {
+            deep = Value::Array(vec![deep]);
+        }
+        pack(&Value::Map(vec![
+            (
+                Value::from(observation::KEY),
+                array("<f4", f4.clone(), &[h]),
+            ),
+            (Value::from("history"), deep),
+        ]))
+    };
     vec![
         obs(array("<f4", f4.clone(), &[h])),
         obs(array(">f4", f4be, &[h])),
@@ -266,6 +282,8 @@ fn observation_seeds() -> Vec<Vec<u8>> {
         obs(Value::Array(vec![Value::Nil; 64])),
         obs(Value::Map(vec![(b("__npgeneric__"), Value::Boolean(true))])),
         pack(&Value::Array(vec![Value::from(1), Value::F32(0.5)])),
+        nested(MAX_DEPTH),
+        nested(MAX_DEPTH + 1),
     ]
 }
 
