@@ -9,7 +9,7 @@
 //! NaN or an out-of-grid point, rejects an input it must accept, or accepts one it must reject.
 
 use actionmap_core::coherence::{choose, product_of_experts, MAX_SLOTS};
-use actionmap_core::error::Error;
+use actionmap_core::error::{Error, What};
 use actionmap_core::format::{self, File, MAGIC, PREAMBLE, VERSION};
 use actionmap_core::layout::MAX_DIM;
 use actionmap_core::math::Exp;
@@ -182,16 +182,30 @@ fn regress_and_decode(head: &Head<'_>) {
     assert!(no_heatmaps.is_err(), "a regression head ran a heatmap slot");
     for row in out.chunks_exact(dim) {
         match s.decode_regression(row) {
-            // Regressed values are not bounded by a grid: only moderate ones must stay finite.
-            Ok(a) => check_decoded(
-                s,
-                "decode_regression",
-                &a,
-                row.iter().all(|u| u.abs() <= 1e6),
-            ),
-            Err(Error::NonFinite { index, .. }) => {
+            // An output that overflows in robot units is refused, so what decodes is finite.
+            Ok(a) => {
+                check_decoded(s, "decode_regression", &a, true);
+                assert!(
+                    all_finite(a.as_slice()),
+                    "decode_regression gave {a:?} for {row:?}"
+                );
+            }
+            Err(Error::NonFinite {
+                what: What::Output,
+                index,
+            }) => {
                 assert!(!row[index].is_finite(), "decode_regression: finite {row:?}");
             }
+            // A finite output beyond f32 in robot units, never the gripper (it is not scaled).
+            Err(Error::NonFinite {
+                what: What::Action,
+                index,
+            }) => assert!(
+                Some(index) != s.layout.grip()
+                    && row[index].is_finite()
+                    && !s.norm[index].denormalize(row[index]).is_finite(),
+                "decode_regression: dimension {index} of {row:?} does not overflow"
+            ),
             Err(e) => panic!("decode_regression of a forward pass: {e}"),
         }
     }
@@ -276,6 +290,12 @@ fn forward_and_decode(head: &Head<'_>) {
             "decode_chunk({}): {e}",
             s.decoder
         ),
+        // NaN or infinite parameters in the file give non-finite logits.
+        Err(e @ Error::NonFinite { .. }) => assert!(
+            !all_finite(&trans) || !all_finite(&rot) || !all_finite(&grip),
+            "decode_chunk({}) of finite logits: {e}",
+            s.decoder
+        ),
         Err(e) => panic!("decode_chunk({}) of a forward pass: {e}", s.decoder),
     }
     for t in 0..s.chunk() {
@@ -295,6 +315,11 @@ fn forward_and_decode(head: &Head<'_>) {
             }
         }
     }
+}
+
+/// No NaN or infinity in `z`.
+fn all_finite(z: &[f32]) -> bool {
+    z.iter().all(|x| x.is_finite())
 }
 
 /// The same floats bit for bit, except that any NaN equals any NaN: which operand's payload a
@@ -318,9 +343,8 @@ fn check_action(
     match s.decode_action(d, SlotLogits { trans, rot, grip }, topk) {
         Ok(a) => check_decoded(s, &format!("decode_action({d})"), &a, true),
         Err(Error::NonFinite { .. }) => {
-            let finite = |z: &[f32]| z.iter().all(|x| x.is_finite());
             assert!(
-                !(finite(trans) && finite(rot) && finite(grip)),
+                !(all_finite(trans) && all_finite(rot) && all_finite(grip)),
                 "decode_action({d}) reported a non-finite logit among finite ones"
             );
         }
@@ -340,7 +364,7 @@ fn check_decoded(s: &HeadSpec, what: &str, a: &Action, bounded: bool) {
     let v = a.as_slice();
     assert_eq!(v.len(), s.layout.dim());
     assert!(
-        v.iter().all(|x| !x.is_nan()) && (v.iter().all(|x| x.is_finite()) || !(bounded && sane(s))),
+        v.iter().all(|x| !x.is_nan()) && (all_finite(v) || !(bounded && sane(s))),
         "{what} gave a non-finite action {v:?}"
     );
     assert_eq!(a.gripper.is_some(), s.layout.grip().is_some());
@@ -390,7 +414,7 @@ pub const LOGITS_HEADER: usize = 19;
 /// | 0 | decoder: bits 0-1 `topk`/`softargmax`/`mean`/`argmax`, bit 2 fast `exp`, bit 3 tiny scratch, bits 4-5 the family: 0 those four, 1 `mode`, 2 `chain`, 3 `chain:...:carry` |
 /// | 1..3 | k, u16 LE |
 /// | 3..7 | temperature, f32 LE |
-/// | 7..10 | bins per axis, `(b & 15) + 1`; bit 7 makes the axis periodic; bits 4-6 of byte 7 pick the chain's S ([`SMOOTHS`]) |
+/// | 7..10 | bins per axis, `(b & 15) + 1`; bit 7 makes the axis periodic; bits 4-6 of byte 7 pick the chain's S ([`SMOOTHS`]), bits 4-6 of bytes 8 and 9 (low, high) the decoder of the ablation checked beside the input's ([`LogitsInput::ablation`]) |
 /// | 10 | bounds: below 0x80 `[-(1 + pad), 1 + pad]` with `pad = (b & 15) / 10`, else raw; bits 4-6 pick the mode radius ([`RADII`]) |
 /// | 11..19 | raw `lo`, `hi`, f32 LE |
 /// | 19.. | logits, f32 LE (zero-padded or cut to the grid's size) |
@@ -404,6 +428,8 @@ pub struct LogitsInput {
     pub radius: u8,
     /// Index into [`SMOOTHS`].
     pub smooth: u8,
+    /// Which decoder of [`ABLATION`] (index mod its length) also decodes the logits.
+    pub ablation: u8,
     /// micromath's `exp`.
     pub fast: bool,
     /// Decode with a `TopK<16, 4>` instead of the default scratch.
@@ -453,6 +479,7 @@ impl LogitsInput {
             family: (h[0] >> 4) & 3,
             radius: (h[10] >> 4) & 7,
             smooth: (h[7] >> 4) & 7,
+            ablation: ((h[8] >> 4) & 7) | ((h[9] >> 4) & 7) << 3,
             fast: h[0] & 4 != 0,
             small_scratch: h[0] & 8 != 0,
             k: u16::from_le_bytes([h[1], h[2]]),
@@ -475,9 +502,9 @@ impl LogitsInput {
         ];
         b.extend_from_slice(&self.k.to_le_bytes());
         b.extend_from_slice(&self.temperature.to_le_bytes());
-        for (a, (&n, &p)) in self.bins.iter().zip(&self.periodic).enumerate() {
-            let smooth = if a == 0 { (self.smooth & 7) << 4 } else { 0 };
-            b.push((n.clamp(1, 16) - 1) | u8::from(p) << 7 | smooth);
+        let high = [self.smooth, self.ablation, self.ablation >> 3];
+        for ((&n, &p), &x) in self.bins.iter().zip(&self.periodic).zip(&high) {
+            b.push((n.clamp(1, 16) - 1) | u8::from(p) << 7 | (x & 7) << 4);
         }
         let (lo, hi) = self.bounds.unwrap_or((0.0, 0.0));
         let radius = (self.radius & 7) << 4;
@@ -492,6 +519,11 @@ impl LogitsInput {
             b.extend_from_slice(&z.to_le_bytes());
         }
         b
+    }
+
+    /// The decoder of the paper's ablation the input picks.
+    pub fn ablation(&self) -> Decoder {
+        ABLATION[usize::from(self.ablation) % ABLATION.len()]
     }
 
     /// The decoder the input names (not validated).
@@ -562,7 +594,7 @@ pub fn decode_logits(data: &[u8]) {
     let mut z = input.logits.clone();
     z.resize(bins, 0.0);
     let k = usize::from(input.k);
-    let finite = z.iter().all(|x| x.is_finite());
+    let finite = all_finite(&z);
     // The reference order; only consulted when the library accepted the logits (all finite).
     let order = if finite { naive_order(&z) } else { Vec::new() };
     if input.small_scratch {
@@ -580,10 +612,9 @@ pub fn decode_logits(data: &[u8]) {
         }
         check_decode(&grid, &d, &z, &mut topk);
         check_select(&z, &order, k, &mut topk);
-        // Every decoder of the ablation on the same logits.
-        for a in ABLATION {
-            check_decode(&grid, &a, &z, &mut topk);
-        }
+        // One decoder of the ablation on the same logits, the one the input picks: all eleven
+        // on every input made a 16^3 grid cost 24 decodes and confidences.
+        check_decode(&grid, &input.ablation(), &z, &mut topk);
         check_chain(&grid, &d, &z, &mut topk);
     }
     match argmax(&z) {
@@ -682,7 +713,7 @@ fn check_wrong_length<const K: usize, const M: usize>(
 fn must_accept<const K: usize>(grid: &Grid3, d: &Decoder, z: &[f32]) -> bool {
     d.validate().is_ok()
         && z.len() == grid.bins()
-        && z.iter().all(|x| x.is_finite())
+        && all_finite(z)
         && !needs_more_than::<K>(d, z.len())
 }
 
@@ -770,7 +801,7 @@ fn check_select<const K: usize, const M: usize>(
     k: usize,
     topk: &mut TopK<K, M>,
 ) {
-    let finite = z.iter().all(|x| x.is_finite());
+    let finite = all_finite(z);
     // Also the largest k the scratch holds, so the heap and tie paths run on every input.
     for k in [k, K.min(z.len())] {
         let valid = finite && (1..=K.min(z.len())).contains(&k);
