@@ -9,7 +9,7 @@
 #   bash fuzz/campaign.sh [SECONDS] [TARGET...]
 #   FUZZ_RUNS=N    executions per target (default 10000000)
 #   FUZZ_SANITIZER=address|none   (default none: the code under test is safe Rust, where
-#                  AddressSanitizer finds nothing a panic would not, at half the executions)
+#                  AddressSanitizer finds nothing a panic would not, at fewer executions per second)
 set -euo pipefail
 
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
