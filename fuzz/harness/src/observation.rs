@@ -10,7 +10,7 @@
 use std::sync::OnceLock;
 
 use actionmap_core::spec::HeadKind;
-use actionmap_core::{ActionLayout, AxisNorm, HeadSpec, InputMode};
+use actionmap_core::{ActionLayout, AxisNorm, Error, Head, HeadSpec, InputMode};
 use actionmap_server::message::features;
 use actionmap_server::scan::MAX_DEPTH;
 use actionmap_server::{Policy, RequestError};
@@ -32,13 +32,20 @@ pub fn spec() -> HeadSpec {
     built.unwrap_or_else(|e| panic!("the observation target's head: {e}"))
 }
 
+/// The target head's parameters: fixed, small, of both signs.
+fn params() -> &'static [f32] {
+    static PARAMS: OnceLock<Vec<f32>> = OnceLock::new();
+    PARAMS.get_or_init(|| {
+        let n = spec().param_count().unwrap_or(0);
+        (0..n).map(|i| ((i % 13) as f32 - 6.0) * 0.05).collect()
+    })
+}
+
 fn policy() -> &'static Policy {
     static POLICY: OnceLock<Policy> = OnceLock::new();
     POLICY.get_or_init(|| {
-        let s = spec();
-        let n = s.param_count().unwrap_or(0);
-        let params = (0..n).map(|i| ((i % 13) as f32 - 6.0) * 0.05).collect();
-        Policy::new(s, params, None).unwrap_or_else(|e| panic!("the target's policy: {e}"))
+        Policy::new(spec(), params().to_vec(), None)
+            .unwrap_or_else(|e| panic!("the target's policy: {e}"))
     })
 }
 
@@ -150,9 +157,22 @@ pub fn observation(data: &[u8]) {
         same,
         "features differ from the reference: {f:?} vs {want:?}"
     );
-    let inference = policy
-        .infer(&f, &mut policy.scratch())
-        .unwrap_or_else(|e| panic!("inference on accepted features failed: {e}"));
+    // Finite features can still overflow the forward pass (|x| near f32::MAX): then the
+    // server must refuse them as the core's reference path does, with a typed NonFinite error.
+    let inference = match policy.infer(&f, &mut policy.scratch()) {
+        Ok(inference) => inference,
+        Err(e @ Error::NonFinite { .. }) => {
+            let head =
+                Head::new(spec(), params()).unwrap_or_else(|h| panic!("the target's head: {h}"));
+            let core = actionmap_host::reference::actions(&head, &f, &spec().decoder);
+            assert!(
+                matches!(core, Err(Error::NonFinite { .. })),
+                "the server refused features the core's path decodes: {e}"
+            );
+            return;
+        }
+        Err(e) => panic!("inference on accepted features failed: {e}"),
+    };
     assert!(
         inference.actions.iter().all(|a| a.is_finite()),
         "non-finite actions"
