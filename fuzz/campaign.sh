@@ -8,6 +8,10 @@
 #
 #   bash fuzz/campaign.sh [SECONDS] [TARGET...]
 #   FUZZ_RUNS=N    executions per target (default 10000000)
+#   FUZZ_JOBS=N    targets fuzzed at once (default 1; one per core is the most that is fair to
+#                  each target's time budget)
+#   TMPDIR         where harnesses write their inputs as files (default /dev/shm when it is
+#                  writable: `features_file` maps a path, and a disk costs it ~15x its speed)
 #   FUZZ_SANITIZER=address|none   (default none: the code under test is safe Rust, where
 #                  AddressSanitizer finds nothing a panic would not, at fewer executions per second)
 set -euo pipefail
@@ -17,6 +21,8 @@ ROOT=$PWD
 LIMIT=${1:-1800}
 shift || true
 RUNS=${FUZZ_RUNS:-10000000}
+JOBS=${FUZZ_JOBS:-1}
+if [[ -z ${TMPDIR:-} && -d /dev/shm && -w /dev/shm ]]; then export TMPDIR=/dev/shm; fi
 TD=$ROOT/target/fuzz
 WORK=$TD/campaign
 if [[ -d ${HOME:-/root}/.cargo/bin ]]; then export PATH="${HOME:-/root}/.cargo/bin:$PATH"; fi
@@ -38,8 +44,9 @@ rm -rf "$WORK/seeds"
     -p actionmap-fuzz-harness --bin write_seeds --target-dir "$TD" -- "$WORK/seeds"
 host=$(rustc -vV | sed -n 's/^host: //p')
 
-rows=()
-for t in "${TARGETS[@]}"; do
+# One target's campaign; its table row goes to $WORK/TARGET/row.
+campaign() {
+    local t=$1 bin dir before start took execs cov ft crashes files kib
     bin=$TD/campaign-build/$host/release/$t
     dir=$WORK/$t
     rm -rf "$dir"
@@ -67,9 +74,17 @@ for t in "${TARGETS[@]}"; do
     mv "$dir/min" "fuzz/corpus/$t"
     files=$(find "fuzz/corpus/$t" -type f | wc -l)
     kib=$(( $(find "fuzz/corpus/$t" -type f -printf '%s\n' | awk '{s += $1} END {print s + 0}') / 1024 ))
-    rows+=("| \`$t\` | ${execs:-0} | $took | $(( ${execs:-0} / (took > 0 ? took : 1) )) | ${cov:-?} | ${ft:-?} | $files ($kib KiB) | $crashes |")
-    echo "${rows[-1]}"
+    echo "| \`$t\` | ${execs:-0} | $took | $(( ${execs:-0} / (took > 0 ? took : 1) )) | ${cov:-?} | ${ft:-?} | $files ($kib KiB) | $crashes |" \
+        | tee "$dir/row"
+}
+
+for t in "${TARGETS[@]}"; do
+    while [[ $(jobs -rp | wc -l) -ge $JOBS ]]; do wait -n; done
+    campaign "$t" &
 done
+wait
+rows=()
+for t in "${TARGETS[@]}"; do rows+=("$(cat "$WORK/$t/row")"); done
 
 {
     echo "| target | executions | seconds | exec/s | edges (cov) | features (ft) | minimized corpus (files, KiB) | new crashes |"
