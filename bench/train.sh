@@ -3,8 +3,14 @@
 # and on one thread at the MetaWorld benchmark's small head (49-D input, trunk 256, 24x24x12,
 # batch 32; its GEMM peer single-threaded too): seconds per step (median), achieved GFLOP/s of
 # the step's Linear layers against faer's GEMM rate measured in the same process (alternating),
-# and peak RSS against params + grads + AdamW moments + activations.
-# Usage: bash bench/train.sh [steps]
+# and peak RSS against params + grads + AdamW moments + activations. Then the training step
+# against PyTorch at the published shape (input 512, trunk 1024, branches 1024 / 512, 48x48x24 +
+# 24^3, batch 64 x 8, 68 M parameters): `trainer`'s step (the throughput example, no GEMM probe)
+# and the package's PyTorch module (python/bench/train_torch.py, f32 and bf16 autocast, 2
+# threads, fused AdamW) alternate, one process each per round, ROUNDS rounds; the table gives
+# the medians over rounds of each round's median step, the peak RSS, and the ratios. The same
+# again while another process keeps one core busy (a spinning python3).
+# Usage: bash bench/train.sh [steps]      ROUNDS=N (default 5)   TORCH=0 skips PyTorch
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 steps=${1:-5}
@@ -19,3 +25,36 @@ done
 # The small head trains on one thread in the benchmark (two runs at a time on two cores); more
 # steps, since one is ~20 ms.
 RAYON_NUM_THREADS=1 "$bin" small "$((steps * 40))" | sed 's/^small/small (1 thread)/' | row
+
+[[ ${TORCH:-1} == 0 ]] && exit 0
+rounds=${ROUNDS:-5}
+source python/venv.sh
+python_venv >&2
+python_package >&2
+py=$PY_VENV/bin/python
+raw=$(mktemp)
+spin=
+trap 'rm -f "$raw"; [[ -n $spin ]] && kill "$spin" 2>/dev/null' EXIT
+# Side 0 is the trainer, 1 and 2 PyTorch f32 and bf16; each prints name, params, s / step, ...
+side() {
+    case $1 in
+        0) "$bin" published "$steps" --no-probe ;;
+        1) "$py" python/bench/train_torch.py --dtype f32 --steps "$steps" ;;
+        2) "$py" python/bench/train_torch.py --dtype bf16 --steps "$steps" ;;
+    esac
+}
+for load in quiet loaded; do
+    if [[ $load == loaded ]]; then
+        python3 -c 'while True: pass' &
+        spin=$!
+    fi
+    # The order rotates by round, so that no side always runs first.
+    for ((r = 0; r < rounds; r++)); do
+        for i in 0 1 2; do side $(((r + i) % 3)) | sed "s/^/$load\t/" >>"$raw"; done
+    done
+    if [[ -n $spin ]]; then kill "$spin"; spin=; fi
+done
+echo
+echo "Training step at the published shape, medians over $rounds rounds:"
+echo
+"$py" python/bench/train_report.py "$raw"

@@ -1,10 +1,13 @@
 //! Training throughput: seconds per step, achieved GFLOP/s against faer's GEMM rate measured in
 //! the same process, and peak RSS against parameters + optimizer state + activations.
 //!
-//! `cargo run --release -p actionmap-trainer --example throughput -- cpu|oft|small [steps]`
-//! (`bash bench/train.sh` runs them and prints the table). `small` is the MetaWorld benchmark's
-//! head: 49-D per-observation input, trunk 256, 24x24x12 grid, xyz + gripper, batch 32, meant
-//! to run on one thread (`RAYON_NUM_THREADS=1`, so the GEMM peer is single-threaded too).
+//! `cargo run --release -p actionmap-trainer --example throughput -- cpu|oft|published|small
+//! [steps] [--no-probe]` (`bash bench/train.sh` runs them and prints the table). `published` is
+//! the shape of the PyTorch comparison (input 512, trunk 1024, branches 1024 / 512, 48x48x24 +
+//! 24^3, batch 64 x 8, 68 M parameters); `--no-probe` leaves the GEMM probe out, so that the
+//! peak RSS is the training's alone. `small` is the MetaWorld benchmark's head: 49-D
+//! per-observation input, trunk 256, 24x24x12 grid, xyz + gripper, batch 32, meant to run on one
+//! thread (`RAYON_NUM_THREADS=1`, so the GEMM peer is single-threaded too).
 
 use std::time::Instant;
 
@@ -50,10 +53,12 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     let which = args.get(1).map_or("cpu", String::as_str);
     let steps: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(5);
+    let probing = !args.iter().any(|a| a == "--no-probe");
     // cpu: the trainer's default widths; oft: the published head with a 1024-wide input;
-    // small: the MetaWorld benchmark's head.
+    // published: the PyTorch comparison's shape; small: the MetaWorld benchmark's head.
     let (h, hidden, th, rh, batch) = match which {
         "oft" => (1024, 4096, 1024, 512, 64),
+        "published" => (512, 1024, 1024, 512, 64),
         "small" => (49, 256, 128, 0, 32),
         _ => (1024, 512, 256, 128, 64),
     };
@@ -98,7 +103,7 @@ fn main() {
     };
     // Steps and GEMM probes alternate, so both see the same load on a shared machine; the
     // first step (allocation, page faults) is not timed.
-    let mut probe = gemm_probe();
+    let mut probe = probing.then(gemm_probe);
     let (mut times, mut rates) = (Vec::new(), Vec::new());
     for i in 0..steps + 1 {
         let start = Instant::now();
@@ -108,7 +113,7 @@ fn main() {
         opt.step(&mut model.params, &grads, 5e-4);
         if i > 0 {
             times.push(start.elapsed().as_secs_f64());
-            rates.push(probe());
+            rates.push(probe.as_mut().map_or(f64::NAN, |p| p()));
         }
     }
     // Linear layers: forward 2*rows*in*out, backward dW and dX 2*rows*in*out each.
