@@ -221,11 +221,22 @@ def multimodal_section(res: dict[str, Any], fig: str) -> list[str]:
     lines += ["", "### Development layouts (the parameter choice)", "",
               "| decoder | success |", "|---|---:|"]
     lines += [f"| `{e['decoder']}` | {e['mean']:.3f} |" for e in res["dev"]]
-    lines += ["", f"Timings: training {res['train_seconds'] / 60:.1f} min, choosing "
-              f"{res['tune_seconds'] / 60:.1f} min, whole suite {res['total_seconds'] / 60:.1f} "
-              f"min on {res['machine']['cores']} cores ({res['machine']['cpu']}); "
-              f"load average at the end {res.get('load', ['?'])[0]}."]
+    lines += ["", f"Timings: this invocation {res['total_seconds'] / 60:.1f} min (training "
+              f"{res['train_seconds'] / 60:.1f}, choosing {res['tune_seconds'] / 60:.1f}; jobs "
+              "an earlier invocation finished in the work folder are reused, not rerun) on "
+              f"{res['machine']['cores']} cores ({res['machine']['cpu']}), load average at the "
+              f"end {res['load'][0]:.2f}. {_job_time(res)}"]
     return lines
+
+
+def _job_time(res: dict[str, Any]) -> str:
+    """The jobs' own times, whichever invocation ran them (results written before they were
+    recorded have none)."""
+    js = res.get("job_seconds")
+    if js is None:
+        return ""
+    return (f"The jobs' own times, whenever they ran: trainings {js['train'] / 60:.1f} min, "
+            f"evaluations {js['eval'] / 60:.1f} min of one worker each.")
 
 
 def mt10_section(mt: dict[str, Any]) -> list[str]:
@@ -256,7 +267,8 @@ def mt10_section(mt: dict[str, Any]) -> list[str]:
         within = abs(float(np.mean(diffs))) <= se or float(np.mean(diffs)) >= 0
         lines.append(f"| `{dec}` | {_spread(rates)} | {_interval(diffs)} | "
                      f"{'-' if dec == 'topk:10:1.0' else ('yes' if within else 'NO')} |")
-    lines += ["", f"Whole MT10 part: {mt['total_seconds'] / 60:.1f} min."]
+    lines += ["", f"Whole MT10 part: this invocation {mt['total_seconds'] / 60:.1f} min. "
+              + _job_time(mt)]
     return lines
 
 
