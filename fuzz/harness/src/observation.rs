@@ -164,7 +164,7 @@ pub fn observation(data: &[u8]) {
         Err(e @ Error::NonFinite { .. }) => {
             let head =
                 Head::new(spec(), params()).unwrap_or_else(|h| panic!("the target's head: {h}"));
-            let core = actionmap_host::reference::actions(&head, &f, &spec().decoder);
+            let core = actionmap_host::reference::actions(&head, &f, &head.spec().decoder);
             assert!(
                 matches!(core, Err(Error::NonFinite { .. })),
                 "the server refused features the core's path decodes: {e}"
