@@ -1,23 +1,28 @@
-# The Python package's venv, shared by .ci/run and bench/train.sh (sourced, not run):
-#   python_venv      creates target/python-venv from python/requirements.txt (pinned: torch,
-#                    transformers, lerobot, maturin), cached and rebuilt only when that file
-#                    changes (a copy of it lives in the venv); sets PY_VENV.
+# Pinned venvs (sourced, not run), shared by .ci/run, bench/train.sh and bench/metaworld/run.sh:
+#   pinned_venv DIR REQ   creates the venv DIR from the requirements file REQ, cached and rebuilt
+#                    only when REQ changes (a copy of it lives in the venv).
+#   python_venv      the Python package's: target/python-venv from python/requirements.txt
+#                    (pinned: torch, transformers, lerobot, maturin); sets PY_VENV.
 #   python_package   builds and installs ./python into it (maturin, abi3 wheel in target/).
 # torch from PyPI is the CUDA build, several GB: the cold install takes minutes.
 # Environment: PYTHON (interpreter for the venv, default python3.11).
-python_venv() {
-    local root req
-    root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-    req=$root/python/requirements.txt
-    PY_VENV=$root/target/python-venv
-    if [[ ! -x $PY_VENV/bin/python ]] || ! cmp -s "$req" "$PY_VENV/requirements.txt"; then
-        rm -rf "$PY_VENV"
-        "${PYTHON:-python3.11}" -m venv "$PY_VENV"
-        "$PY_VENV/bin/pip" install -q --disable-pip-version-check -r "$req"
-        cp "$req" "$PY_VENV/requirements.txt"
+pinned_venv() {
+    local dir=$1 req=$2
+    if [[ ! -x $dir/bin/python ]] || ! cmp -s "$req" "$dir/requirements.txt"; then
+        rm -rf "$dir"
+        "${PYTHON:-python3.11}" -m venv "$dir"
+        "$dir/bin/pip" install -q --disable-pip-version-check -r "$req"
+        cp "$req" "$dir/requirements.txt"
     else
-        echo "cached: $PY_VENV matches $req"
+        echo "cached: $dir matches $req"
     fi
+}
+
+python_venv() {
+    local root
+    root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+    PY_VENV=$root/target/python-venv
+    pinned_venv "$PY_VENV" "$root/python/requirements.txt"
 }
 
 python_package() {

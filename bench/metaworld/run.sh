@@ -30,13 +30,8 @@ VENV=target/metaworld-venv
 REQ=bench/metaworld/requirements.txt
 if [[ -d ${HOME:-/root}/.cargo/bin ]]; then export PATH="${HOME:-/root}/.cargo/bin:$PATH"; fi
 
-PY=${PYTHON:-python3.11}
-if [[ ! -x $VENV/bin/python ]] || ! cmp -s "$REQ" "$VENV/requirements.txt"; then
-    rm -rf "$VENV"
-    "$PY" -m venv "$VENV"
-    "$VENV/bin/pip" install -q --disable-pip-version-check -r "$REQ"
-    cp "$REQ" "$VENV/requirements.txt"
-fi
+source python/venv.sh
+pinned_venv "$VENV" "$REQ" >/dev/null
 "$VENV/bin/python" -m pyflakes bench/metaworld/*.py
 
 cargo build --release -q -p actionmap-cli --bin trainer
