@@ -133,6 +133,12 @@ def cached(record: Path, config: dict[str, Any], run: Callable[[], dict[str, Any
     return out
 
 
+def job_seconds(heads: list[dict[str, Any]], evals: list[dict[str, Any]]) -> dict[str, float]:
+    """The seconds each job took when it ran, summed: unlike the wall time of an invocation,
+    the same whether jobs were reused from an earlier one or not."""
+    return {"train": sum(h["seconds"] for h in heads), "eval": sum(e["seconds"] for e in evals)}
+
+
 def run_logged(cmd: list[str], log: Path) -> float:
     """Runs `cmd` with output to `log`; its wall seconds. Raises naming the log on failure."""
     log.parent.mkdir(parents=True, exist_ok=True)
@@ -310,6 +316,7 @@ class Experiment:
                 "decoder_head": main["name"], "decoders": decoders, "default_decoder": default,
                 "collect_seconds": t_collect, "train_seconds": t_train,
                 "eval_seconds": total - t_collect - t_train, "total_seconds": total,
+                "job_seconds": job_seconds(heads, results), "workers": self.workers,
                 "load_average": os.getloadavg(), "machine": machine(), "versions": versions(),
                 "trainer_sha256": self.trainer_sha}
 

@@ -287,12 +287,6 @@ def choose(pool: ThreadPoolExecutor, run: Runner, head: dict[str, Any], specs: l
     return specs[best], recs
 
 
-def job_seconds(heads: list[dict[str, Any]], evals: list[dict[str, Any]]) -> dict[str, float]:
-    """The seconds each job took when it ran, summed: unlike the wall time of an invocation,
-    the same whether jobs were reused from an earlier one or not."""
-    return {"train": sum(h["seconds"] for h in heads), "eval": sum(e["seconds"] for e in evals)}
-
-
 def run_suite(suite: Suite, cfg: experiment.Config, work: Path, trainer: Path, workers: int
               ) -> dict[str, Any]:
     t0 = time.perf_counter()
@@ -328,8 +322,9 @@ def run_suite(suite: Suite, cfg: experiment.Config, work: Path, trainer: Path, w
             "decoders": decoders, "obstacle": {"radius": detour.RADIUS, "offset": detour.OFFSET,
                                                "lead": detour.LEAD},
             "train_seconds": t_train, "tune_seconds": t_tune,
-            "total_seconds": time.perf_counter() - t0, "job_seconds": job_seconds(heads, [
-                *dev_mode, *dev_chain, *results]), "machine": experiment.machine(),
+            "total_seconds": time.perf_counter() - t0,
+            "job_seconds": experiment.job_seconds(heads, [*dev_mode, *dev_chain, *results]),
+            "machine": experiment.machine(),
             "load": os.getloadavg()}
 
 
@@ -377,7 +372,8 @@ def run_mt10(suite: Suite, cfg: experiment.Config, chosen: dict[str, Any], work:
                                for h in heads for d in decoders]))
     return {"recipe": dataclasses.asdict(cfg), "heads": heads, "evals": evals,
             "decoders": decoders, "heads_from": str(heads_from) if heads_from else None,
-            "total_seconds": time.perf_counter() - t0, "job_seconds": job_seconds(heads, evals),
+            "total_seconds": time.perf_counter() - t0,
+            "job_seconds": experiment.job_seconds(heads, evals),
             "machine": experiment.machine(), "load": os.getloadavg()}
 
 

@@ -73,6 +73,29 @@ def _val_mae_at(h: dict[str, Any], step: int) -> float:
     return v[0]["mae"] if v else float("nan")
 
 
+def _rule_stop(h: dict[str, Any]) -> str:
+    """The step at which the rule stopped a run (its last validation), `none` if it never did:
+    a curve run trains on to its last snapshot without validating."""
+    if not h["fit"]["stopped_early"]:
+        return "-"
+    return str(max(v["step"] for v in h["fit"]["validations"]))
+
+
+def _mean_mae(m: list[float]) -> float:
+    """The mean of the seeds' validation MAEs at a step, NaN when none validated there (the
+    rule had stopped validating them: a run past its stop only writes snapshots)."""
+    known = [x for x in m if not np.isnan(x)]
+    return float(np.mean(known)) if known else float("nan")
+
+
+def _mae_cell(m: list[float]) -> str:
+    known = [x for x in m if not np.isnan(x)]
+    if not known:
+        return "- (stopped)"
+    part = "" if len(known) == len(m) else f" ({len(known)} of {len(m)} seeds)"
+    return f"{np.mean(known):.4f}{part}"
+
+
 def curves(res: dict[str, Any]) -> dict[tuple[str, float], dict[str, Any]]:
     """Per (head, curve fraction): steps, success per seed at each snapshot, val MAE, kept steps."""
     cfg, ev = res["config"], _evals(res)
@@ -145,7 +168,7 @@ def charts(results: list[dict[str, Any]], out: Path) -> list[str]:
             c = cv[(h, f)]
             s = [np.mean(v) if v else np.nan for v in c["success"]]
             axes[0][col].plot(c["steps"], s, "o-", color=COLOR[h], label=LABEL[h])
-            axes[1][col].plot(c["steps"], [np.nanmean(v) for v in c["mae"]], "o-",
+            axes[1][col].plot(c["steps"], [_mean_mae(v) for v in c["mae"]], "o-",
                               color=COLOR[h], label=LABEL[h])
             axes[0][col].plot(c["kept"], c["kept_success"], "*", color=COLOR[h], ms=11,
                               label=f"{LABEL[h]}: the rule's kept step")
@@ -214,15 +237,24 @@ def regime_section(res: dict[str, Any]) -> list[str]:
          f"{ev[('expert-labels', None)]['mean']:.3f} |",
          f"| trivial (zero action) | {ev[('zero', None)]['mean']:.3f} |", "",
          "### Budgets the rule picked (validation only)", "",
-         "| fraction | head | kept step per seed | steps run per seed | train s per seed |",
-         "|---:|---|---|---|---|"]
+         "| fraction | head | kept step per seed | the rule stopped at (-: never) | "
+         "steps run per seed | train s per seed |",
+         "|---:|---|---|---|---|---|"]
     for f in fr:
         for h in HEADS:
             runs = [_head(res, h, f, s) for s in seeds]
             L.append(f"| {100 * f:g}% | {LABEL[h]} | "
                      + ", ".join(str(r["fit"]["kept_step"]) for r in runs) + " | "
+                     + ", ".join(_rule_stop(r) for r in runs) + " | "
                      + ", ".join(str(r["fit"]["steps"]) for r in runs) + " | "
                      + ", ".join(f"{r['seconds']:.0f}" for r in runs) + " |")
+    capped = {h: sum(not x["fit"]["stopped_early"] for x in res["heads"] if x["head"] == h)
+              for h in HEADS}
+    L += ["", "The rule never stopped " + " and ".join(
+        f"{capped[h]} of {sum(x['head'] == h for x in res['heads'])} {LABEL[h]} runs"
+        for h in HEADS) + f": their validation MAE had improved within the last "
+        f"{res['config']['patience']} validations when the cap of {res['config']['steps']} "
+        "steps ended them."]
     L += ["", "### The decisive table", "",
           "Success is the MT10 mean over the same evaluation layouts for every row; heatmap - L1 "
           "is paired by training seed (same split, same subset, same layouts): the per-seed "
@@ -274,9 +306,12 @@ def regime_section(res: dict[str, Any]) -> list[str]:
     for (h, f), c in curves(res).items():
         for st, s, m in zip(c["steps"], c["success"], c["mae"]):
             L.append(f"| {100 * f:g}% | {LABEL[h]} | {st} | {_spread(s) if s else '-'} | "
-                     f"{np.nanmean(m):.4f} |")
+                     f"{_mae_cell(m)} |")
         L.append(f"| {100 * f:g}% | {LABEL[h]} | kept: {', '.join(map(str, c['kept']))} | "
                  f"{_spread(c['kept_success'])} | - |")
+    L += ["", "The curve runs train to the last snapshot even where the rule stopped earlier; past "
+          "the rule's stop they no longer validate (val MAE `-`), and the head the tables "
+          "evaluate is always the kept one."]
     if res["decoders"]:
         main = next(h for h in res["heads"] if h["name"] == res["decoder_head"])
         L += ["", f"### Decoders, closed loop (head `{res['decoder_head']}`)", "",
@@ -287,16 +322,33 @@ def regime_section(res: dict[str, Any]) -> list[str]:
                      f"{main['val_mae'][d]:.4f} |")
     heads_s = [e["seconds"] for e in res["evals"] if e["name"] not in SANITY]
     load = res.get("load_average", [float("nan")] * 3)
-    L += ["", "### Timings (wall)", "",
-          f"- collection {res['collect_seconds'] / 60:.1f} min; all trainings "
-          f"{res['train_seconds'] / 60:.1f} min (2 at a time, one thread each; mean per run: "
-          + ", ".join(f"{LABEL[h]} {np.mean([x['seconds'] for x in res['heads'] if x['head'] == h]):.0f} s"
-                      for h in HEADS)
-          + f"); all {len(res['evals'])} evaluations {res['eval_seconds'] / 60:.1f} min "
-          f"(mean {np.mean(heads_s):.0f} s per learned policy); whole regime "
-          f"**{res['total_seconds'] / 60:.1f} min**",
-          f"- load average at the end {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} on "
-          f"{res['machine']['cores']} cores (above 2: the machine was shared)", ""]
+    per_run = ", ".join(
+        f"{LABEL[h]} {np.mean([x['seconds'] for x in res['heads'] if x['head'] == h]):.0f} s"
+        for h in HEADS)
+    L += ["", "### Timings", ""]
+    js, workers = res.get("job_seconds"), res.get("workers", 2)
+    if js is not None:
+        # A run done in parts (resumed job by job) has no single wall time: the jobs' own
+        # seconds, whichever invocation ran them, are its cost.
+        collect = res["collect"]["wall_seconds"]
+        whole = collect + (js["train"] + js["eval"]) / workers
+        L += [f"- the jobs' own times, whichever invocation ran them: collection "
+              f"{collect / 60:.1f} min; {len(res['heads'])} trainings {js['train'] / 60:.1f} "
+              f"min of one worker (mean per run: {per_run}); {len(res['evals'])} evaluations "
+              f"{js['eval'] / 60:.1f} min of one worker (mean {np.mean(heads_s):.0f} s per "
+              f"learned policy); on {workers} workers the whole regime is "
+              f"**{whole / 60:.1f} min** (collection + jobs / {workers})",
+              f"- the last invocation: {res['total_seconds'] / 60:.1f} min of wall time "
+              "(jobs an earlier invocation finished are reused, not rerun)"]
+    else:
+        L += [f"- collection {res['collect_seconds'] / 60:.1f} min; all trainings "
+              f"{res['train_seconds'] / 60:.1f} min (2 at a time, one thread each; mean per "
+              f"run: {per_run}); all {len(res['evals'])} evaluations "
+              f"{res['eval_seconds'] / 60:.1f} min (mean {np.mean(heads_s):.0f} s per learned "
+              f"policy); whole regime **{res['total_seconds'] / 60:.1f} min**"]
+    L += [f"- load average at the end {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} on "
+          f"{res['machine']['cores']} cores (above 2: the machine was shared, and every job's "
+          "time above includes the wait)", ""]
     return L
 
 
