@@ -15,6 +15,7 @@ use faer::Par;
 
 use crate::decode::{decode_chunk, decode_slots, Decoded};
 use crate::forward::{forward, Workspace};
+use crate::gemm::{transpose_weights, Layout};
 use crate::kernels::Dispatch;
 
 /// One observation's action chunk and how sure the head is of each slot.
@@ -81,6 +82,7 @@ impl Carried {
 #[derive(Clone)]
 pub struct Engine {
     spec: HeadSpec,
+    /// The payload with every Linear weight transposed ([`Layout::Transposed`]).
     params: Vec<f32>,
     decoder: Decoder,
     kernels: Dispatch,
@@ -121,7 +123,9 @@ impl Engine {
         params: Vec<f32>,
         decoder: Option<Decoder>,
     ) -> actionmap_core::Result<Engine> {
+        let mut params = params;
         Head::new(spec.clone(), &params)?;
+        transpose_weights(&spec.tensors()?, &mut params);
         let decoder = decoder.unwrap_or(spec.decoder);
         decoder.validate()?;
         let engine = Engine {
@@ -145,11 +149,6 @@ impl Engine {
     /// The head's spec.
     pub fn spec(&self) -> &HeadSpec {
         &self.spec
-    }
-
-    /// The parameters, in payload order.
-    pub fn params(&self) -> &[f32] {
-        &self.params
     }
 
     /// The decoder of the heatmaps; `None` for a regression head, which has none.
@@ -180,7 +179,14 @@ impl Engine {
         ws: &mut Workspace,
     ) -> actionmap_core::Result<Vec<Inference>> {
         let head = Head::new(self.spec.clone(), &self.params)?;
-        forward(&head, features, observations, ws, self.par)?;
+        forward(
+            &head,
+            Layout::Transposed,
+            features,
+            observations,
+            ws,
+            self.par,
+        )?;
         let s = &self.spec;
         let (t, dim) = (s.chunk(), s.layout.dim());
         let mut out: Vec<Inference> = (0..observations)
@@ -254,7 +260,7 @@ impl Engine {
             return Ok((inference, carried));
         }
         let head = Head::new(self.spec.clone(), &self.params)?;
-        forward(&head, features, 1, ws, self.par)?;
+        forward(&head, Layout::Transposed, features, 1, ws, self.par)?;
         let s = &self.spec;
         if let (Carry::Ensemble, Some((p, offset))) = (carry, prev) {
             if let Some([pt, pr, pg]) = &p.logits {

@@ -4,14 +4,15 @@
 //! [`nn::layer_norm`]), but every Linear runs over all `rows = observations * T` slots as one
 //! faer product, so each weight matrix is read once per call rather than once per slot, at the
 //! machine's GEMM rate. The products add in another order than the core's eight-lane dot
-//! products, so logits agree to rounding (1e-5 relative; `infer/tests/forward.rs`).
+//! products, so logits agree to rounding (1e-5 relative; `infer/tests/forward.rs`). The Linear
+//! weights are read in either [`Layout`]: the weights file's, or transposed once by an engine.
 
 use actionmap_core::error::{Error, Result, What};
 use actionmap_core::spec::{HeadKind, Kind, Param};
 use actionmap_core::{math, nn, ChunkLogits, Head, InputMode};
 use faer::Par;
 
-use crate::gemm;
+use crate::gemm::{self, Layout};
 
 /// Activations and outputs of a batched forward pass, reused across calls (grown as needed).
 #[derive(Debug, Default, Clone)]
@@ -75,9 +76,11 @@ impl Workspace {
 
 /// Runs `head` on `observations` observations' features (`observations * feature_len()`
 /// values, row-major): logits (heatmap head) or normalized actions (regression head) of every
-/// slot into `ws`. `par` is faer's parallelism for the products.
+/// slot into `ws`. `layout` says how `head`'s Linear weights are stored; `par` is faer's
+/// parallelism for the products.
 pub fn forward(
     head: &Head<'_>,
+    layout: Layout,
     features: &[f32],
     observations: usize,
     ws: &mut Workspace,
@@ -99,7 +102,7 @@ pub fn forward(
     let w = |p: Param| head.tensor(p, Kind::Weight);
     let b = |p: Param| head.tensor(p, Kind::Bias);
     let linear = |p: Param, x: &[f32], y: &mut [f32], relu: bool| {
-        gemm::linear(w(p), b(p), x, y, relu, par);
+        gemm::linear(w(p), b(p), x, y, relu, layout, par);
     };
 
     // The trunk's input, one row per slot: the slot's features, or the observation's plus the

@@ -1,12 +1,37 @@
 //! A Linear layer over many rows as one matrix product on faer.
+//!
+//! faer multiplies a column-major matrix with unit row stride without packing it first. A
+//! Linear weight in PyTorch's `[out, in]` row-major layout is not one: every product packs the
+//! whole matrix again, which for the few rows of a served request (a chunk's 8 slots) costs
+//! several times the product itself (two thirds of `trainer serve`'s time on the LIBERO-shaped
+//! head, by `perf`). An [`Engine`](crate::Engine) therefore transposes its weights once
+//! ([`transpose_weights`]), and its products read them as [`Layout::Transposed`].
 
+use actionmap_core::spec::{Kind, Param, TensorEntry};
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
-/// `y = x W^T + b` for `x: [rows, in]` and `W: [out, in]` row-major (PyTorch's layout), into
-/// `y: [rows, out]`; `relu` clamps the result at 0. The bias goes in first and the product
-/// accumulates onto it, one pass over `y` fewer.
-pub fn linear(w: &[f32], b: &[f32], x: &[f32], y: &mut [f32], relu: bool, par: Par) {
+/// How the Linear weights a forward pass reads are laid out.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Layout {
+    /// PyTorch's `[out, in]`, row-major: the weights file's order.
+    Payload,
+    /// `[in, out]`, row-major ([`transpose_weights`]): multiplied without packing.
+    Transposed,
+}
+
+/// `y = x W^T + b` for `x: [rows, in]` and `W: [out, in]` (stored as `layout` says), into
+/// `y: [rows, out]`, all row-major; `relu` clamps the result at 0. The bias goes in first and
+/// the product accumulates onto it, one pass over `y` fewer.
+pub fn linear(
+    w: &[f32],
+    b: &[f32],
+    x: &[f32],
+    y: &mut [f32],
+    relu: bool,
+    layout: Layout,
+    par: Par,
+) {
     let (n_out, n_in) = (b.len(), w.len().checked_div(b.len()).unwrap_or(0));
     let rows = y.len().checked_div(n_out).unwrap_or(0);
     if n_out == 0 || n_in == 0 || rows == 0 || x.len() != rows * n_in || w.len() != n_out * n_in {
@@ -15,14 +40,58 @@ pub fn linear(w: &[f32], b: &[f32], x: &[f32], y: &mut [f32], relu: bool, par: P
     for row in y.chunks_exact_mut(n_out) {
         row.copy_from_slice(b);
     }
-    let lhs = MatRef::from_row_major_slice(x, rows, n_in);
-    let rhs = MatRef::from_row_major_slice(w, n_out, n_in).transpose();
-    let dst = MatMut::from_row_major_slice_mut(y, rows, n_out);
-    matmul(dst, Accum::Add, lhs, rhs, 1.0f32, par);
+    match layout {
+        Layout::Payload => {
+            let lhs = MatRef::from_row_major_slice(x, rows, n_in);
+            let rhs = MatRef::from_row_major_slice(w, n_out, n_in).transpose();
+            let dst = MatMut::from_row_major_slice_mut(y, rows, n_out);
+            matmul(dst, Accum::Add, lhs, rhs, 1.0f32, par);
+        }
+        Layout::Transposed => {
+            // y^T = W x^T, every operand column-major with unit row stride.
+            let lhs = MatRef::from_column_major_slice(w, n_out, n_in);
+            let rhs = MatRef::from_column_major_slice(x, n_in, rows);
+            let dst = MatMut::from_column_major_slice_mut(y, n_out, rows);
+            matmul(dst, Accum::Add, lhs, rhs, 1.0f32, par);
+        }
+    }
     if relu {
         // The core's ReLU (`nn::linear`): negative to 0, everything else (NaN too) kept.
         for v in y.iter_mut() {
             *v = if *v < 0.0 { 0.0 } else { *v };
+        }
+    }
+}
+
+/// Whether `t` is the weight of a Linear layer (a slot embedding is a rank-2 weight too).
+pub fn is_linear_weight(t: &TensorEntry) -> bool {
+    t.kind == Kind::Weight && t.rank == 2 && t.param != Param::SlotEmbed
+}
+
+/// Rewrites every Linear weight of `params` (laid out by `tensors`) from `[out, in]` to
+/// `[in, out]`, row-major: [`Layout::Transposed`]. Tensors outside `params` are left alone.
+pub fn transpose_weights(tensors: &[TensorEntry], params: &mut [f32]) {
+    let mut tmp = Vec::new();
+    for t in tensors.iter().filter(|t| is_linear_weight(t)) {
+        let [n_out, n_in] = t.shape;
+        let Some(w) = params.get_mut(t.offset..t.offset + t.len()) else {
+            continue;
+        };
+        tmp.clear();
+        tmp.extend_from_slice(w);
+        // Blocks of 16 x 16 keep both the reads and the writes within a few cache lines.
+        for o0 in (0..n_out).step_by(16) {
+            for i0 in (0..n_in).step_by(16) {
+                for o in o0..(o0 + 16).min(n_out) {
+                    for i in i0..(i0 + 16).min(n_in) {
+                        if let (Some(d), Some(&s)) =
+                            (w.get_mut(i * n_out + o), tmp.get(o * n_in + i))
+                        {
+                            *d = s;
+                        }
+                    }
+                }
+            }
         }
     }
 }

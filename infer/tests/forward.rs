@@ -10,6 +10,7 @@ use actionmap_core::{
     ActionLayout, ChunkLogits, Decoder, Head, HeadKind, HeadSpec, InputMode, LogitsMut, TopK,
 };
 use actionmap_infer::engine::CONFIDENCE_EXP;
+use actionmap_infer::gemm::{transpose_weights, Layout};
 use actionmap_infer::{forward, Dispatch, Engine, Workspace};
 use faer::Par;
 
@@ -87,11 +88,21 @@ fn batched_forward_matches_the_core_forward_per_observation() {
     for spec in specs() {
         let p = params(&spec, &mut rng);
         let head = Head::new(spec.clone(), &p).unwrap();
+        let mut pt = p.clone();
+        transpose_weights(&spec.tensors().unwrap(), &mut pt);
+        assert_ne!(pt, p, "some weight is transposed");
+        let head_t = Head::new(spec.clone(), &pt).unwrap();
         let n = 5;
         let f = features(n * spec.feature_len(), &mut rng);
-        for par in [Par::Seq, Par::rayon(2)] {
+        let runs = [Par::Seq, Par::rayon(2)].into_iter().flat_map(|par| {
+            [
+                (Layout::Payload, &head, par),
+                (Layout::Transposed, &head_t, par),
+            ]
+        });
+        for (layout, weights, par) in runs {
             let mut ws = Workspace::default();
-            forward(&head, &f, n, &mut ws, par).unwrap();
+            forward(weights, layout, &f, n, &mut ws, par).unwrap();
             let (t, nt, nr, ng) = (
                 spec.chunk(),
                 spec.trans_bins(),
@@ -121,7 +132,7 @@ fn batched_forward_matches_the_core_forward_per_observation() {
                     &got,
                     &want,
                     1e-5,
-                    &format!("{:?} observation {o}", spec.kind),
+                    &format!("{:?} {layout:?} observation {o}", spec.kind),
                 );
             }
         }

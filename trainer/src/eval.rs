@@ -10,6 +10,7 @@ use actionmap_core::{ChunkLogits, Decoder, Head, HeadSpec, ABLATION};
 use actionmap_host::{tensors, Dataset};
 use actionmap_infer::decode::decode_slots;
 use actionmap_infer::engine::rayon_par;
+use actionmap_infer::gemm::Layout;
 use actionmap_infer::{forward, Dispatch, Workspace};
 use serde::Serialize;
 
@@ -72,7 +73,14 @@ pub fn predict_with_logits(
     let mut ws = Workspace::default();
     for chunk in idx.chunks(batch.max(1)) {
         let g = gather(ds, chunk);
-        forward(&head, &g.features, chunk.len(), &mut ws, rayon_par())?;
+        forward(
+            &head,
+            Layout::Payload,
+            &g.features,
+            chunk.len(),
+            &mut ws,
+            rayon_par(),
+        )?;
         actions.extend(decode_outputs(&head, &ws, decoder)?);
         if keep_logits {
             match model.spec.kind {
@@ -240,7 +248,14 @@ pub fn evaluate(
     let (mut ws, mut loss_sum, mut rows_seen) = (Workspace::default(), 0.0f64, 0usize);
     for chunk in idx.chunks(batch.max(1)) {
         let g = gather(ds, chunk);
-        forward(&head, &g.features, chunk.len(), &mut ws, rayon_par())?;
+        forward(
+            &head,
+            Layout::Payload,
+            &g.features,
+            chunk.len(),
+            &mut ws,
+            rayon_par(),
+        )?;
         for (d, pred) in decoders.iter().zip(preds.iter_mut()) {
             pred.extend(decode_outputs(&head, &ws, d)?);
         }
