@@ -3,7 +3,7 @@
 //! A top-k decode is one pass computing every chunk's maximum (and proving every logit finite);
 //! a confidence is one pass summing exponentials. [`Portable`] is the core's own version of both,
 //! plain Rust that the compiler vectorizes for whatever target it builds (SSE2 on a baseline
-//! x86-64); a host may pass a version for its CPU instead (`actionmap-infer` picks AVX2 or
+//! x86-64); a host may pass a version for its CPU instead (`actionmap-host` picks AVX2 or
 //! AVX-512 at run time), which must give the same results: the same maxima and verdict, and the
 //! same sums in the same lane order, so a decode or confidence through it is bit-identical.
 //!

@@ -10,6 +10,7 @@ use std::time::Duration;
 
 use actionmap_controller::Config;
 use actionmap_core::{synth, Decoder, Head};
+use actionmap_host::kernels::Dispatch;
 use actionmap_host::synthetic::Synthetic;
 use actionmap_host::{weights, Dataset};
 use clap::Parser;
@@ -64,6 +65,10 @@ struct Args {
     /// Real time: busy-wait this many microseconds before each deadline.
     #[arg(long, default_value_t = 200)]
     spin_us: u64,
+    /// Run the controller on the core's portable kernels (what the Cortex-M7 image runs)
+    /// instead of this CPU's (AVX-512 or AVX2: the same results, bit for bit, faster).
+    #[arg(long)]
+    portable_kernels: bool,
     /// Inject faults: a 500 ms policy stall at 40 % of the run, a NaN in every 25th frame and
     /// flattened heatmaps (a lost policy) in every 15th.
     #[arg(long)]
@@ -228,6 +233,11 @@ fn run(a: &Args) -> Result<(), SimError> {
         clock,
         faults,
         config,
+        kernels: if a.portable_kernels {
+            Dispatch::Portable
+        } else {
+            Dispatch::detect()
+        },
     };
     let mut spec = spec;
     if let Some(d) = a.decoder {
@@ -247,6 +257,7 @@ fn run(a: &Args) -> Result<(), SimError> {
         "decoder": spec.decoder.to_string(),
         "units_per_tick": a.units_per_tick,
         "faults": a.faults,
+        "kernels": setup.kernels.name(),
     });
     let mut report = Report::new(&rec, run_info);
     let t = &report.tick_us;

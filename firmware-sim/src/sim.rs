@@ -14,6 +14,7 @@ use std::time::{Duration, Instant};
 
 use actionmap_controller::{Config, Controller, Event, Frame, Msg, Output, QueueLink, AXES};
 use actionmap_core::Head;
+use actionmap_host::kernels::Dispatch;
 use heapless::spsc::{Consumer, Producer, Queue};
 
 use crate::alloc_count::{allocations, thread_allocations};
@@ -68,6 +69,9 @@ pub struct Setup {
     pub faults: Faults,
     /// Controller settings.
     pub config: Config,
+    /// The controller's full-grid kernels: this CPU's, or the core's portable ones (the
+    /// MCU's); both give the same trajectory, bit for bit.
+    pub kernels: Dispatch,
 }
 
 /// One kept trajectory sample.
@@ -313,10 +317,15 @@ pub fn run(
     let with_head = head.is_some() && setup.input == Input::Features;
     let mut work = vec![0.0f32; actionmap_controller::work_len(&spec, with_head)];
     let start_pose = [0.0; AXES];
-    let mut ctl: Controller<'_, '_> = match head.filter(|_| with_head) {
-        Some(h) => Controller::with_head(setup.config, h, &mut work, start_pose)?,
-        None => Controller::new(setup.config, spec.clone(), None, &mut work, start_pose)?,
-    };
+    let head = head.filter(|_| with_head);
+    let mut ctl: Controller<'_, '_, 16, 256, Dispatch> = Controller::with_kernels(
+        setup.config,
+        spec.clone(),
+        head,
+        &mut work,
+        start_pose,
+        setup.kernels,
+    )?;
     policy.corrupt_every = setup.faults.corrupt_every;
     policy.flatten_every = setup.faults.flatten_every;
     let frame_len = policy.frame_len(setup.input);

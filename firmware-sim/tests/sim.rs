@@ -5,6 +5,7 @@ use std::process::Command;
 
 use actionmap_controller::Config;
 use actionmap_core::synth;
+use actionmap_host::kernels::Dispatch;
 use firmware_sim::alloc_count::Counting;
 use firmware_sim::sim::{self, Clock, Faults, Record, Setup};
 use firmware_sim::sim_policy::{synthetic_spec, Input, SimPolicy, Source};
@@ -13,6 +14,10 @@ use firmware_sim::sim_policy::{synthetic_spec, Input, SimPolicy, Source};
 static ALLOCATOR: Counting = Counting;
 
 fn run(clock: Clock, input: Input, seed: u64, faults: Faults) -> Record {
+    run_on(clock, input, seed, faults, Dispatch::detect())
+}
+
+fn run_on(clock: Clock, input: Input, seed: u64, faults: Faults, kernels: Dispatch) -> Record {
     let spec = synthetic_spec([24, 24, 12], 8).unwrap();
     let source = Source::Synthetic {
         rng: synth::Rng::new(seed),
@@ -26,6 +31,7 @@ fn run(clock: Clock, input: Input, seed: u64, faults: Faults) -> Record {
         clock,
         faults,
         config: Config::default(),
+        kernels,
     };
     sim::run(&setup, policy, None).unwrap()
 }
@@ -64,6 +70,23 @@ fn mock_clock_is_bit_identical_and_depends_on_the_inputs() {
 }
 
 #[test]
+fn this_cpus_kernels_steer_as_the_portable_ones_do() {
+    let faults = Faults {
+        stall: None,
+        corrupt_every: 9,
+        flatten_every: 4,
+    };
+    let mock = Clock::Mock { latency: 30 };
+    let a = run_on(mock, Input::Logits, 3, faults, Dispatch::Portable);
+    for k in Dispatch::available() {
+        let b = run_on(mock, Input::Logits, 3, faults, k);
+        assert_eq!((a.hash, bits(&a)), (b.hash, bits(&b)), "{}", k.name());
+        assert_eq!(a.events, b.events, "{}", k.name());
+        assert_eq!(a.stats.decode_units, b.stats.decode_units, "{}", k.name());
+    }
+}
+
+#[test]
 fn the_coherent_decoder_runs_in_the_loop_without_allocating_in_bounded_units() {
     let spec = synthetic_spec([24, 24, 12], 8).unwrap();
     let chain = "chain:16:0.3:0.2:1.0:carry".parse().unwrap();
@@ -77,6 +100,7 @@ fn the_coherent_decoder_runs_in_the_loop_without_allocating_in_bounded_units() {
             decoder: Some(chain),
             ..Config::default()
         },
+        kernels: Dispatch::detect(),
     };
     let source = || Source::Synthetic {
         rng: synth::Rng::new(4),

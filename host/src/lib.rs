@@ -12,6 +12,7 @@
 //! | [`synthetic`] | the generated reaching task and its expert, the tests' task with a right answer |
 //! | [`atomic`] | atomic file writes |
 //! | [`canvas`] | the PNG canvas and bitmap text of every figure |
+//! | [`kernels`] | the core's full-grid kernels for this CPU (AVX-512, AVX2 or portable), chosen at run time |
 //!
 //! No training (faer, rayon) and no networking (tokio) here: the simulator links this crate
 //! without either.
@@ -20,6 +21,7 @@ pub mod aligned;
 pub mod atomic;
 pub mod canvas;
 pub mod features;
+pub mod kernels;
 pub mod reference;
 pub mod select;
 pub mod synthetic;

@@ -8,7 +8,7 @@ use actionmap_core::math::Exp;
 use actionmap_core::{Action, Anchor, ChunkLogits, Decoder, HeadSpec, SlotConfidence, TopK};
 use rayon::prelude::*;
 
-use crate::kernels::Dispatch;
+use actionmap_host::kernels::Dispatch;
 
 /// One slot's action and, when asked for, its confidence.
 pub type Decoded = (Action, Option<SlotConfidence>);

@@ -16,7 +16,7 @@ use faer::Par;
 use crate::decode::{decode_chunk, decode_slots, Decoded};
 use crate::forward::{forward, Workspace};
 use crate::gemm::{transpose_weights, Layout};
-use crate::kernels::Dispatch;
+use actionmap_host::kernels::Dispatch;
 
 /// One observation's action chunk and how sure the head is of each slot.
 #[derive(Debug, Clone, PartialEq)]

@@ -1,14 +1,13 @@
 //! Host inference for ActionMap heads, shared by the policy server and `trainer predict` /
 //! `eval`: the forward pass as matrix products over every slot of every observation at once
 //! (faer), and each slot decoded with its confidence while its logits are in cache, on kernels
-//! chosen for the CPU at run time.
+//! chosen for the CPU at run time (`actionmap_host::kernels`, which the simulator shares).
 //!
 //! | module | job |
 //! |---|---|
 //! | [`forward`] | the batched forward pass (`Workspace`: activations and logits, reused) |
 //! | [`gemm`] | a Linear layer over many rows as one faer product |
 //! | [`decode`] | every slot decoded in parallel, action and confidence in one go |
-//! | [`kernels`] | the core's full-grid kernels for this CPU (AVX-512, AVX2 or portable) |
 //! | [`engine`] | a head ready to serve: features of many observations to their inferences |
 //!
 //! The core's allocation-free [`actionmap_core::Head::forward`] stays the reference (what an
@@ -33,8 +32,7 @@ pub mod decode;
 pub mod engine;
 pub mod forward;
 pub mod gemm;
-pub mod kernels;
 
+pub use actionmap_host::kernels::Dispatch;
 pub use engine::{Carried, Engine, Inference};
 pub use forward::{forward, Workspace};
-pub use kernels::Dispatch;

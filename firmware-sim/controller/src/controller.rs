@@ -9,6 +9,7 @@
 //! - no allocation, no panic, at most [`MAX_RECV`] messages and
 //!   [`Config::units_per_tick`] decode units per tick.
 
+use actionmap_core::kernels::{Kernels, Portable};
 use actionmap_core::spec::HeadKind;
 use actionmap_core::{Anchor, Carry, ChunkModes, Decoder, Head, HeadSpec, TopK};
 
@@ -95,10 +96,13 @@ pub struct Stats {
 }
 
 /// The 1 kHz controller. `'a` borrows the head's weights and the work buffer, `'f` the policy
-/// side's frame buffers; `K` and `M` size the top-k scratch ([`TopK`]).
+/// side's frame buffers; `K` and `M` size the top-k scratch ([`TopK`]); `Kr` runs the decode's
+/// and the confidence's full-grid passes (the core's [`Portable`] kernels on an MCU; a host may
+/// pass its CPU's, which give the same results bit for bit).
 #[derive(Debug)]
-pub struct Controller<'a, 'f, const K: usize = 16, const M: usize = 256> {
+pub struct Controller<'a, 'f, const K: usize = 16, const M: usize = 256, Kr = Portable> {
     cfg: Config,
+    kernels: Kr,
     spec: HeadSpec,
     head: Option<Head<'a>>,
     decoder: Decoder,
@@ -162,14 +166,40 @@ pub fn work_len(spec: &HeadSpec, with_head: bool) -> usize {
 }
 
 impl<'a, 'f, const K: usize, const M: usize> Controller<'a, 'f, K, M> {
-    /// A controller for decoded chunks and logits of `spec`, at rest at `start`; `work` must
-    /// be empty ([`work_len`]).
+    /// A controller for decoded chunks and logits of `spec`, at rest at `start`, on the core's
+    /// portable kernels; `work` must be empty ([`work_len`]).
     pub fn new(
         cfg: Config,
         spec: HeadSpec,
         head: Option<Head<'a>>,
         work: &'a mut [f32],
         start: [f32; AXES],
+    ) -> Result<Self, Error> {
+        Self::with_kernels(cfg, spec, head, work, start, Portable)
+    }
+
+    /// A controller that also runs `head`'s forward pass on features frames; `work` must hold
+    /// [`work_len`]`(head.spec(), true)` elements.
+    pub fn with_head(
+        cfg: Config,
+        head: Head<'a>,
+        work: &'a mut [f32],
+        start: [f32; AXES],
+    ) -> Result<Self, Error> {
+        let spec = head.spec().clone();
+        Self::new(cfg, spec, Some(head), work, start)
+    }
+}
+
+impl<'a, 'f, const K: usize, const M: usize, Kr: Kernels> Controller<'a, 'f, K, M, Kr> {
+    /// [`Controller::new`] (with a head: [`Controller::with_head`]) on `kernels`.
+    pub fn with_kernels(
+        cfg: Config,
+        spec: HeadSpec,
+        head: Option<Head<'a>>,
+        work: &'a mut [f32],
+        start: [f32; AXES],
+        kernels: Kr,
     ) -> Result<Self, Error> {
         cfg.validate()?;
         spec.validate()?;
@@ -218,6 +248,7 @@ impl<'a, 'f, const K: usize, const M: usize> Controller<'a, 'f, K, M> {
         let limiter = Limiter::new(&cfg.limits, cfg.tick_hz, start)?;
         Ok(Controller {
             cfg,
+            kernels,
             confidence: confidence_decoder(&decoder),
             decoder,
             spec,
@@ -237,18 +268,6 @@ impl<'a, 'f, const K: usize, const M: usize> Controller<'a, 'f, K, M> {
             clamp_reported: false,
             stats: Stats::default(),
         })
-    }
-
-    /// A controller that also runs `head`'s forward pass on features frames; `work` must hold
-    /// [`work_len`]`(head.spec(), true)` elements.
-    pub fn with_head(
-        cfg: Config,
-        head: Head<'a>,
-        work: &'a mut [f32],
-        start: [f32; AXES],
-    ) -> Result<Self, Error> {
-        let spec = head.spec().clone();
-        Self::new(cfg, spec, Some(head), work, start)
     }
 
     /// The settings.
@@ -417,6 +436,7 @@ impl<'a, 'f, const K: usize, const M: usize> Controller<'a, 'f, K, M> {
                 work: self.work,
                 modes: &mut self.modes,
                 anchor,
+                kernels: &self.kernels,
             };
             self.stats.decode_units += 1;
             let progress = job.unit(&mut ctx);

@@ -21,6 +21,7 @@
 //! a threshold), which makes the full-grid pass behind it about 3x cheaper.
 
 use actionmap_core::error::What;
+use actionmap_core::kernels::Kernels;
 use actionmap_core::math::Exp;
 use actionmap_core::{
     Action, Anchor, ChunkLogits, ChunkModes, ConfidencePass, Decoder, Head, HeadSpec, LogitsMut,
@@ -87,7 +88,7 @@ enum Found {
 
 /// Borrowed state a unit needs.
 #[derive(Debug)]
-pub struct Ctx<'c, 'a, const K: usize, const M: usize> {
+pub struct Ctx<'c, 'a, const K: usize, const M: usize, Kr: Kernels> {
     /// The head's spec.
     pub spec: &'c HeadSpec,
     /// The head, for features.
@@ -106,6 +107,8 @@ pub struct Ctx<'c, 'a, const K: usize, const M: usize> {
     pub modes: &'c mut ChunkModes,
     /// The plan's step at the frame's observation tick, normalized (a carrying chain's anchor).
     pub anchor: Option<Anchor>,
+    /// The full-grid passes of the decode and the confidence.
+    pub kernels: &'c Kr,
 }
 
 /// `decoder` with the fast exponential, for the confidence pass.
@@ -209,9 +212,9 @@ impl<'f> Job<'f> {
     }
 
     /// Does one unit of work.
-    pub fn unit<const K: usize, const M: usize>(
+    pub fn unit<const K: usize, const M: usize, Kr: Kernels>(
         &mut self,
-        ctx: &mut Ctx<'_, '_, K, M>,
+        ctx: &mut Ctx<'_, '_, K, M, Kr>,
     ) -> Progress {
         match self.try_unit(ctx) {
             Ok(Some(chunk)) => Progress::Done(chunk),
@@ -220,9 +223,9 @@ impl<'f> Job<'f> {
         }
     }
 
-    fn try_unit<const K: usize, const M: usize>(
+    fn try_unit<const K: usize, const M: usize, Kr: Kernels>(
         &mut self,
-        ctx: &mut Ctx<'_, '_, K, M>,
+        ctx: &mut Ctx<'_, '_, K, M, Kr>,
     ) -> Result<Option<Chunk>, Reject> {
         let s = ctx.spec;
         let t = usize::from(self.slot);
@@ -273,7 +276,7 @@ impl<'f> Job<'f> {
             }
             if !started || !ctx.topk.is_done() {
                 ctx.topk
-                    .advance(z, ctx.unit.decode_bins as usize)
+                    .advance_with(z, ctx.unit.decode_bins as usize, ctx.kernels)
                     .map_err(fail)?;
                 self.stage = Stage::Decode(branch, true);
                 return Ok(None);
@@ -293,7 +296,7 @@ impl<'f> Job<'f> {
             return Ok(None);
         };
         // A step of the branch's confidence; its last reads the peak mass.
-        if !p.advance(z, ctx.unit.confidence_bins as usize) {
+        if !p.advance_with(z, ctx.unit.confidence_bins as usize, ctx.kernels) {
             self.stage = Stage::Confidence(branch, *p);
             return Ok(None);
         }
@@ -314,9 +317,9 @@ impl<'f> Job<'f> {
         self.finish_slot(ctx, gripper)
     }
 
-    fn finish_slot<const K: usize, const M: usize>(
+    fn finish_slot<const K: usize, const M: usize, Kr: Kernels>(
         &mut self,
-        ctx: &mut Ctx<'_, '_, K, M>,
+        ctx: &mut Ctx<'_, '_, K, M, Kr>,
         gripper: Option<actionmap_core::Gripper>,
     ) -> Result<Option<Chunk>, Reject> {
         let s = ctx.spec;
@@ -373,9 +376,9 @@ impl<'f> Job<'f> {
     }
 
     /// The chain's choice over the chunk's modes, then the chunk of its steps.
-    fn choose<const K: usize, const M: usize>(
+    fn choose<const K: usize, const M: usize, Kr: Kernels>(
         &mut self,
-        ctx: &mut Ctx<'_, '_, K, M>,
+        ctx: &mut Ctx<'_, '_, K, M, Kr>,
     ) -> Result<Chunk, Reject> {
         let Decoder::Chain(params) = ctx.decoder else {
             return Err(Reject::Decode(actionmap_core::Error::DecoderText));

@@ -5,6 +5,7 @@
 
 use actionmap_controller::job::{confidence_decoder, Ctx, Job, Progress, UnitKind};
 use actionmap_controller::{work_len, Chunk, Frame, Payload, Step, UnitSize};
+use actionmap_core::kernels::Portable;
 use actionmap_core::{
     synth, ActionLayout, AxisNorm, ChunkLogits, ChunkModes, Decoder, Head, HeadKind, HeadSpec,
     LogitsMut, TopK,
@@ -80,6 +81,7 @@ fn split(
             work: &mut work,
             modes: &mut modes,
             anchor: None,
+            kernels: &Portable,
         };
         match job.unit(&mut ctx) {
             Progress::Pending => {}

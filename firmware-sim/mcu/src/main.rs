@@ -17,6 +17,7 @@ use core::fmt::Write;
 use actionmap_controller::job::{confidence_decoder, Ctx, Job, Progress, UnitKind};
 use actionmap_controller::{work_len, Config, Frame, Payload};
 use actionmap_core::coherence::choose;
+use actionmap_core::kernels::Portable;
 use actionmap_core::{
     synth, ActionLayout, Axis, ChunkModes, Decoder, Grid3, Head, HeadKind, HeadSpec, TopK,
 };
@@ -164,6 +165,7 @@ fn time_units(
             work,
             modes: &mut modes,
             anchor: None,
+            kernels: &Portable,
         };
         let t0 = counter.read();
         let p = job.unit(&mut ctx);

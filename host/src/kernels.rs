@@ -6,7 +6,8 @@
 //! chains into one and waits on its latency). The confidence's sums are the core's own
 //! [`actionmap_core::kernels::exp_sums`] compiled for the wider vectors, so they are the same
 //! operations in the same lane order. Either way the results equal the portable kernels', bit
-//! for bit (`infer/tests/kernels.rs`).
+//! for bit (`host/tests/kernels.rs`). The policy server and `trainer` use them through
+//! `actionmap-infer`; the controller's host simulator passes them to the controller.
 
 use actionmap_core::kernels::{Kernels, Portable};
 use actionmap_core::math::Lanes;

@@ -7,7 +7,7 @@ use actionmap_core::kernels::{Kernels, Portable};
 use actionmap_core::math::{Exp, Lanes};
 use actionmap_core::synth::{ordered_logits, Order, Rng};
 use actionmap_core::{ActionLayout, Decoder, HeadKind, HeadSpec, SlotLogits, TopK, ABLATION};
-use actionmap_infer::Dispatch;
+use actionmap_host::kernels::Dispatch;
 
 fn inputs(rng: &mut Rng) -> Vec<Vec<f32>> {
     let mut v = Vec::new();
