@@ -58,6 +58,17 @@ pub fn predict(
     Ok(predict_with_logits(model, ds, idx, decoder, batch, false)?.0)
 }
 
+/// The batched forward pass over `n` observations' features, on the file's weight layout
+/// (many rows per product: faer's packing costs little here).
+fn forward_rows(
+    head: &Head<'_>,
+    features: &[f32],
+    n: usize,
+    ws: &mut Workspace,
+) -> actionmap_core::Result<()> {
+    forward(head, Layout::Payload, features, n, ws, rayon_par())
+}
+
 /// Like [`predict`], with `keep_logits` also returning the raw outputs: translation, rotation
 /// and gripper logits (the regression output in the last for an L1 head), `[rows, bins]` each.
 pub fn predict_with_logits(
@@ -73,14 +84,7 @@ pub fn predict_with_logits(
     let mut ws = Workspace::default();
     for chunk in idx.chunks(batch.max(1)) {
         let g = gather(ds, chunk);
-        forward(
-            &head,
-            Layout::Payload,
-            &g.features,
-            chunk.len(),
-            &mut ws,
-            rayon_par(),
-        )?;
+        forward_rows(&head, &g.features, chunk.len(), &mut ws)?;
         actions.extend(decode_outputs(&head, &ws, decoder)?);
         if keep_logits {
             match model.spec.kind {
@@ -248,14 +252,7 @@ pub fn evaluate(
     let (mut ws, mut loss_sum, mut rows_seen) = (Workspace::default(), 0.0f64, 0usize);
     for chunk in idx.chunks(batch.max(1)) {
         let g = gather(ds, chunk);
-        forward(
-            &head,
-            Layout::Payload,
-            &g.features,
-            chunk.len(),
-            &mut ws,
-            rayon_par(),
-        )?;
+        forward_rows(&head, &g.features, chunk.len(), &mut ws)?;
         for (d, pred) in decoders.iter().zip(preds.iter_mut()) {
             pred.extend(decode_outputs(&head, &ws, d)?);
         }
