@@ -74,7 +74,7 @@ def _val_mae_at(h: dict[str, Any], step: int) -> float:
 
 
 def _rule_stop(h: dict[str, Any]) -> str:
-    """The step at which the rule stopped a run (its last validation), `none` if it never did:
+    """The step at which the rule stopped a run (its last validation), `-` if it never did:
     a curve run trains on to its last snapshot without validating."""
     if not h["fit"]["stopped_early"]:
         return "-"
@@ -89,11 +89,11 @@ def _mean_mae(m: list[float]) -> float:
 
 
 def _mae_cell(m: list[float]) -> str:
-    known = [x for x in m if not np.isnan(x)]
+    mean, known = _mean_mae(m), sum(not np.isnan(x) for x in m)
     if not known:
         return "- (stopped)"
-    part = "" if len(known) == len(m) else f" ({len(known)} of {len(m)} seeds)"
-    return f"{np.mean(known):.4f}{part}"
+    part = "" if known == len(m) else f" ({known} of {len(m)} seeds)"
+    return f"{mean:.4f}{part}"
 
 
 def curves(res: dict[str, Any]) -> dict[tuple[str, float], dict[str, Any]]:
@@ -326,26 +326,19 @@ def regime_section(res: dict[str, Any]) -> list[str]:
         f"{LABEL[h]} {np.mean([x['seconds'] for x in res['heads'] if x['head'] == h]):.0f} s"
         for h in HEADS)
     L += ["", "### Timings", ""]
-    js, workers = res.get("job_seconds"), res.get("workers", 2)
-    if js is not None:
-        # A run done in parts (resumed job by job) has no single wall time: the jobs' own
-        # seconds, whichever invocation ran them, are its cost.
-        collect = res["collect"]["wall_seconds"]
-        whole = collect + (js["train"] + js["eval"]) / workers
-        L += [f"- the jobs' own times, whichever invocation ran them: collection "
-              f"{collect / 60:.1f} min; {len(res['heads'])} trainings {js['train'] / 60:.1f} "
-              f"min of one worker (mean per run: {per_run}); {len(res['evals'])} evaluations "
-              f"{js['eval'] / 60:.1f} min of one worker (mean {np.mean(heads_s):.0f} s per "
-              f"learned policy); on {workers} workers the whole regime is "
-              f"**{whole / 60:.1f} min** (collection + jobs / {workers})",
-              f"- the last invocation: {res['total_seconds'] / 60:.1f} min of wall time "
-              "(jobs an earlier invocation finished are reused, not rerun)"]
-    else:
-        L += [f"- collection {res['collect_seconds'] / 60:.1f} min; all trainings "
-              f"{res['train_seconds'] / 60:.1f} min (2 at a time, one thread each; mean per "
-              f"run: {per_run}); all {len(res['evals'])} evaluations "
-              f"{res['eval_seconds'] / 60:.1f} min (mean {np.mean(heads_s):.0f} s per learned "
-              f"policy); whole regime **{res['total_seconds'] / 60:.1f} min**"]
+    # A run done in parts (resumed job by job) has no single wall time: the jobs' own
+    # seconds, whichever invocation ran them, are its cost.
+    js, workers = res["job_seconds"], res["workers"]
+    collect = res["collect"]["wall_seconds"]
+    whole = collect + (js["train"] + js["eval"]) / workers
+    L += [f"- the jobs' own times, whichever invocation ran them: collection "
+          f"{collect / 60:.1f} min; {len(res['heads'])} trainings {js['train'] / 60:.1f} "
+          f"min of one worker (mean per run: {per_run}); {len(res['evals'])} evaluations "
+          f"{js['eval'] / 60:.1f} min of one worker (mean {np.mean(heads_s):.0f} s per "
+          f"learned policy); on {workers} workers the whole regime is "
+          f"**{whole / 60:.1f} min** (collection + jobs / {workers})",
+          f"- the last invocation: {res['total_seconds'] / 60:.1f} min of wall time "
+          "(jobs an earlier invocation finished are reused, not rerun)"]
     L += [f"- load average at the end {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} on "
           f"{res['machine']['cores']} cores (above 2: the machine was shared, and every job's "
           "time above includes the wait)", ""]

@@ -79,19 +79,8 @@ pub fn transpose_weights(tensors: &[TensorEntry], params: &mut [f32]) {
         };
         tmp.clear();
         tmp.extend_from_slice(w);
-        // Blocks of 16 x 16 keep both the reads and the writes within a few cache lines.
-        for o0 in (0..n_out).step_by(16) {
-            for i0 in (0..n_in).step_by(16) {
-                for o in o0..(o0 + 16).min(n_out) {
-                    for i in i0..(i0 + 16).min(n_in) {
-                        if let (Some(d), Some(&s)) =
-                            (w.get_mut(i * n_out + o), tmp.get(o * n_in + i))
-                        {
-                            *d = s;
-                        }
-                    }
-                }
-            }
-        }
+        // Column-major [out, in] is row-major [in, out]: faer's copy transposes (in blocks).
+        MatMut::from_column_major_slice_mut(w, n_out, n_in)
+            .copy_from(MatRef::from_row_major_slice(&tmp, n_out, n_in));
     }
 }
