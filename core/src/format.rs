@@ -5,7 +5,7 @@
 //! | bytes | content |
 //! |---|---|
 //! | 0..8 | magic `AMAPHEAD` |
-//! | 8..10 | format version (1) |
+//! | 8..10 | format version: 2, or 1 for a head without input standardization |
 //! | 10..12 | reserved, 0 |
 //! | 12..16 | header length `L` (at most [`MAX_HEADER`]) |
 //! | 16..24 | parameter count `P` |
@@ -14,6 +14,10 @@
 //! | 32..32+L | postcard-encoded [`HeadSpec`] |
 //! | ..O | zero padding up to a multiple of 64 |
 //! | O..O+4P | the parameters, f32 little-endian, in [`HeadSpec::tensors`] order |
+//!
+//! A version-1 header is the version-2 one without its last field, [`HeadSpec::input_norm`]
+//! (false): heads that do not standardize their input are written as version 1, byte for byte
+//! as before, and every version-1 file still reads.
 //!
 //! [`parse`] checks every size before it reads, then the checksum, then the header and its
 //! shapes against `P`; the payload is borrowed as `&[f32]`, so the buffer (a `&'static` array in
@@ -40,8 +44,10 @@ use crate::spec::{HeadSpec, MAX_PARAMS};
 
 /// File magic.
 pub const MAGIC: [u8; 8] = *b"AMAPHEAD";
-/// The format version this crate writes and reads.
-pub const VERSION: u16 = 1;
+/// The newest format version this crate writes and reads (it reads version 1 too).
+pub const VERSION: u16 = 2;
+/// The version without [`HeadSpec::input_norm`] in the header.
+pub const VERSION_1: u16 = 1;
 /// Fixed preamble length.
 pub const PREAMBLE: usize = 32;
 /// Largest header accepted.
@@ -86,7 +92,7 @@ pub fn parse(bytes: &[u8]) -> Result<File<'_>> {
         pre.get(8).copied().unwrap_or(0),
         pre.get(9).copied().unwrap_or(0),
     ]);
-    if version != VERSION {
+    if version != VERSION && version != VERSION_1 {
         return Err(Error::UnsupportedVersion { found: version });
     }
     let header_len = u32_at(pre, 12) as usize;
@@ -140,10 +146,7 @@ pub fn parse(bytes: &[u8]) -> Result<File<'_>> {
         return Err(Error::Header);
     }
     let header = bytes.get(PREAMBLE..PREAMBLE + header_len).unwrap_or(&[]);
-    let (spec, rest) = postcard::take_from_bytes::<HeadSpec>(header).map_err(|_| Error::Header)?;
-    if !rest.is_empty() {
-        return Err(Error::Header);
-    }
+    let spec = decode_header(header, version)?;
     spec.validate()?;
     if spec.param_count()? != params {
         return Err(Error::Shape {
@@ -155,6 +158,24 @@ pub fn parse(bytes: &[u8]) -> Result<File<'_>> {
     Ok(File { spec, params })
 }
 
+/// The header of a `version` file; version 1's gets its missing last field, `input_norm`
+/// false, appended.
+fn decode_header(header: &[u8], version: u16) -> Result<HeadSpec> {
+    let mut buf = [0u8; MAX_HEADER + 1];
+    let bytes = if version == VERSION_1 {
+        let dst = buf.get_mut(..header.len()).ok_or(Error::Header)?;
+        dst.copy_from_slice(header);
+        buf.get(..header.len() + 1).ok_or(Error::Header)?
+    } else {
+        header
+    };
+    let (spec, rest) = postcard::take_from_bytes::<HeadSpec>(bytes).map_err(|_| Error::Header)?;
+    if !rest.is_empty() {
+        return Err(Error::Header);
+    }
+    Ok(spec)
+}
+
 fn checksum(preamble: &[u8], rest: &[u8]) -> u32 {
     let mut d = CRC.digest();
     d.update(preamble);
@@ -164,17 +185,23 @@ fn checksum(preamble: &[u8], rest: &[u8]) -> u32 {
 
 /// Total file length for `spec`.
 pub fn encoded_len(spec: &HeadSpec) -> Result<usize> {
-    let (_, header_len) = encode_header(spec)?;
+    let (_, header_len, _) = encode_header(spec)?;
     Ok(payload_offset(header_len) + 4 * spec.param_count()?)
 }
 
-fn encode_header(spec: &HeadSpec) -> Result<([u8; MAX_HEADER], usize)> {
+/// The header's bytes, their length and the file's version (1 without input standardization:
+/// the same bytes without the trailing `input_norm`).
+fn encode_header(spec: &HeadSpec) -> Result<([u8; MAX_HEADER], usize, u16)> {
     spec.validate()?;
     let mut buf = [0u8; MAX_HEADER];
     let len = postcard::to_slice(spec, &mut buf)
         .map_err(|_| Error::Header)?
         .len();
-    Ok((buf, len))
+    if spec.input_norm {
+        Ok((buf, len, VERSION))
+    } else {
+        Ok((buf, len.saturating_sub(1), VERSION_1))
+    }
 }
 
 /// The bytes that precede the payload (preamble, header, padding), checksum included.
@@ -202,12 +229,12 @@ pub fn prelude(spec: &HeadSpec, params: &[f32]) -> Result<Prelude> {
             actual: params.len(),
         });
     }
-    let (header, header_len) = encode_header(spec)?;
+    let (header, header_len, version) = encode_header(spec)?;
     let mut buf = [0u8; PREAMBLE + MAX_HEADER + PAYLOAD_ALIGN];
     let len = payload_offset(header_len);
     let fields: [(usize, &[u8]); 4] = [
         (0, &MAGIC),
-        (8, &VERSION.to_le_bytes()),
+        (8, &version.to_le_bytes()),
         (12, &(header_len as u32).to_le_bytes()),
         (16, &(count as u64).to_le_bytes()),
     ];

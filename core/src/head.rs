@@ -104,6 +104,13 @@ impl<'a> Head<'a> {
         );
     }
 
+    /// Standardizes one slot's features in place, `x * scale + shift` per dimension (nothing
+    /// for a head without [`HeadSpec::input_norm`]).
+    pub fn standardize(&self, x: &mut [f32]) {
+        let p = Param::InputNorm;
+        nn::affine(x, self.tensor(p, Kind::Weight), self.tensor(p, Kind::Bias));
+    }
+
     pub(crate) fn layer_norm(&self, p: Param, x: &mut [f32]) {
         nn::layer_norm(x, self.tensor(p, Kind::Weight), self.tensor(p, Kind::Bias));
     }

@@ -221,6 +221,7 @@ impl Head<'_> {
                     });
                 }
                 copy(sc.x, f);
+                self.standardize(sc.x);
                 if s.input == InputMode::PerObservation {
                     let e = self
                         .tensor(Param::SlotEmbed, Kind::Weight)

@@ -13,7 +13,7 @@
 mod common;
 
 use actionmap_core::error::What;
-use actionmap_core::format::{self, MAGIC, PAYLOAD_ALIGN, PREAMBLE, VERSION};
+use actionmap_core::format::{self, MAGIC, PAYLOAD_ALIGN, PREAMBLE, VERSION, VERSION_1};
 use actionmap_core::{Error, Head, HeadSpec, InputMode};
 use common::*;
 
@@ -34,8 +34,9 @@ fn format_round_trip_and_layout() {
     // Preamble fields, little-endian.
     assert_eq!(&bytes[..8], &MAGIC);
     assert_eq!(&bytes[..8], b"AMAPHEAD");
-    assert_eq!(u16::from_le_bytes([bytes[8], bytes[9]]), VERSION);
-    assert_eq!(VERSION, 1);
+    // A head without input standardization is written as version 1, as before version 2.
+    assert_eq!(u16::from_le_bytes([bytes[8], bytes[9]]), VERSION_1);
+    assert_eq!((VERSION_1, VERSION), (1, 2));
     assert_eq!(&bytes[10..12], &[0, 0]);
     let header_len = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
     let count = u64::from_le_bytes(bytes[16..24].try_into().unwrap());
@@ -84,6 +85,28 @@ fn format_round_trip_and_layout() {
         let file = format::parse(placed.bytes()).unwrap();
         assert_eq!((file.spec, file.params), (spec, &params[..]));
     }
+}
+
+#[test]
+fn format_version_2_carries_input_standardization() {
+    let (plain, _, v1) = example_file();
+    let spec = plain.into_builder().input_norm(true).build().unwrap();
+    let params = tiny_params(spec.param_count().unwrap());
+    let bytes = encoded(&spec, &params);
+    assert_eq!(u16::from_le_bytes([bytes[8], bytes[9]]), VERSION);
+    let placed = Placed::new(&bytes, 0);
+    let file = format::parse(placed.bytes()).unwrap();
+    assert!(file.spec.input_norm);
+    assert_eq!((file.spec, file.params), (spec, &params[..]));
+    // The version-2 header is the version-1 one plus the trailing `input_norm` byte.
+    let len = |b: &[u8]| u32::from_le_bytes(b[12..16].try_into().unwrap()) as usize;
+    let (l1, l2) = (len(&v1), len(&bytes));
+    assert_eq!(l2, l1 + 1);
+    assert_eq!(
+        &bytes[PREAMBLE..PREAMBLE + l1],
+        &v1[PREAMBLE..PREAMBLE + l1]
+    );
+    assert_eq!(bytes[PREAMBLE + l1], 1);
 }
 
 #[test]
@@ -143,17 +166,23 @@ fn format_rejects_bad_magic_version_and_reserved() {
         "not an ActionMap weights file (bad magic)"
     );
     let mut b = bytes.clone();
-    b[8..10].copy_from_slice(&2u16.to_le_bytes());
+    b[8..10].copy_from_slice(&3u16.to_le_bytes());
     reseal(&mut b);
     let p = Placed::new(&b, 0);
     assert_eq!(
         format::parse(p.bytes()),
-        Err(Error::UnsupportedVersion { found: 2 })
+        Err(Error::UnsupportedVersion { found: 3 })
     );
     assert_eq!(
         format::parse(p.bytes()).unwrap_err().to_string(),
-        "unsupported weights format version 2"
+        "unsupported weights format version 3"
     );
+    // A version-1 header labelled version 2 lacks its last field.
+    let mut b = bytes.clone();
+    b[8..10].copy_from_slice(&VERSION.to_le_bytes());
+    reseal(&mut b);
+    let p = Placed::new(&b, 0);
+    assert_eq!(format::parse(p.bytes()), Err(Error::Header));
     // Reserved bytes must be zero (checked after the checksum).
     for at in [10usize, 11, 28, 31] {
         let mut b = bytes.clone();

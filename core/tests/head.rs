@@ -151,6 +151,55 @@ fn forward_per_observation_adds_slot_embedding() {
 }
 
 #[test]
+fn input_norm_standardizes_features_before_the_trunk() {
+    for input in [InputMode::PerSlot, InputMode::PerObservation] {
+        let plain = tiny_spec7(input);
+        let spec = plain
+            .clone()
+            .into_builder()
+            .input_norm(true)
+            .build()
+            .unwrap();
+        let h = spec.in_dim as usize;
+        assert_eq!(spec.fixed_params(), 2 * h);
+        assert_eq!(
+            spec.param_count().unwrap(),
+            plain.param_count().unwrap() + 2 * h
+        );
+        let names: Vec<String> = spec
+            .tensors()
+            .unwrap()
+            .iter()
+            .take(2)
+            .map(|t| t.to_string())
+            .collect();
+        assert_eq!(names, ["input_norm.weight", "input_norm.bias"]);
+        // scale 1/std, shift -mean/std per dimension, then the plain head's parameters.
+        let (scale, shift) = ([0.5f32, 4.0, 2.0], [-1.0f32, 0.25, 3.0]);
+        let rest = tiny_params(plain.param_count().unwrap());
+        let params: Vec<f32> = scale.iter().chain(&shift).chain(&rest).copied().collect();
+        let raw = tiny_features(spec.feature_len());
+        let std: Vec<f32> = raw
+            .iter()
+            .enumerate()
+            .map(|(i, &x)| x * scale[i % h] + shift[i % h])
+            .collect();
+        let head = Head::new(spec, &params).unwrap();
+        assert_eq!(head.tensor(Param::InputNorm, Kind::Weight), &scale);
+        let reference = Head::new(plain, &rest).unwrap();
+        // Bit for bit: the same affine, then the same pass.
+        assert_eq!(run_forward(&head, &raw), run_forward(&reference, &std));
+        let mut row = raw[..h].to_vec();
+        reference.standardize(&mut row);
+        assert_eq!(
+            row,
+            raw[..h],
+            "a head without input_norm leaves features alone"
+        );
+    }
+}
+
+#[test]
 fn forward_slot_matches_forward_and_checks_inputs() {
     let s = tiny_spec7(InputMode::PerSlot);
     let params = tiny_params(s.param_count().unwrap());

@@ -4,7 +4,7 @@
 //! translation grid 8x8x4 over `[-1 - pad, 1 + pad]` with `pad = 2 sigma`; rotation grid 8^3
 //! over `[-1, 1]` when the layout has rotation; sigma 0.1 for both branches; gripper open -1 /
 //! close +1, one logit for a heatmap head with a gripper; decoder `topk:10:1.0`; chunk 1; per-slot
-//! input of width 8; trunk 16 wide with 2 blocks; branches 12 / 8 wide (0 for the rotation branch
+//! input of width 8, not standardized; trunk 16 wide with 2 blocks; branches 12 / 8 wide (0 for the rotation branch
 //! without rotation). A regression head has no branches and no gripper logits: its branch
 //! widths and gripper outputs are 0.
 //!
@@ -61,6 +61,7 @@ pub struct HeadSpecBuilder {
     chunk: usize,
     input: InputMode,
     in_dim: usize,
+    input_norm: bool,
     hidden: usize,
     blocks: usize,
     trans_hidden: usize,
@@ -91,6 +92,7 @@ impl HeadSpec {
             chunk: 1,
             input: InputMode::PerSlot,
             in_dim: 8,
+            input_norm: false,
             hidden: 16,
             blocks: 2,
             trans_hidden: 12,
@@ -116,6 +118,7 @@ impl HeadSpec {
             chunk: usize::from(self.chunk),
             input: self.input,
             in_dim: self.in_dim as usize,
+            input_norm: self.input_norm,
             hidden: self.hidden as usize,
             blocks: usize::from(self.blocks),
             trans_hidden: self.trans_hidden as usize,
@@ -228,6 +231,13 @@ impl HeadSpecBuilder {
         self
     }
 
+    /// Whether the head standardizes its features per dimension (the [`super::Param::InputNorm`]
+    /// tensors) before the trunk.
+    pub fn input_norm(mut self, standardize: bool) -> Self {
+        self.input_norm = standardize;
+        self
+    }
+
     /// Trunk width, residual blocks, translation and rotation branch widths.
     pub fn widths(mut self, hidden: usize, blocks: usize, trans: usize, rot: usize) -> Self {
         (self.hidden, self.blocks, self.trans_hidden, self.rot_hidden) =
@@ -277,6 +287,7 @@ impl HeadSpecBuilder {
             blocks: narrow("blocks", self.blocks, MAX_BLOCKS)?,
             trans_hidden: narrow("trans_hidden", branch(self.trans_hidden), MAX_WIDTH)?,
             rot_hidden: narrow("rot_hidden", branch(self.rot_hidden), MAX_WIDTH)?,
+            input_norm: self.input_norm,
         };
         spec.validate()?;
         Ok(spec)

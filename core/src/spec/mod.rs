@@ -105,6 +105,10 @@ pub struct HeadSpec {
     pub trans_hidden: u32,
     /// Rotation branch hidden width (ignored without rotation).
     pub rot_hidden: u32,
+    /// Features standardized per dimension before the trunk: `x * scale + shift`, the
+    /// [`Param::InputNorm`] tensors (fixed at training from the features' mean and std).
+    /// Last, so that a version-1 header is this one without it ([`crate::format`]).
+    pub input_norm: bool,
 }
 
 fn check_width(what: &'static str, value: usize) -> Result<()> {

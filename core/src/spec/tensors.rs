@@ -20,7 +20,7 @@ use crate::error::{Error, Result};
 /// Most residual blocks in a trunk.
 pub const MAX_BLOCKS: usize = 16;
 /// Most parameter tensors in a head.
-pub const MAX_TENSORS: usize = 2 + 4 + 4 * MAX_BLOCKS + 4 + 4 + 2;
+pub const MAX_TENSORS: usize = 2 + 2 + 4 + 4 * MAX_BLOCKS + 4 + 4 + 2;
 
 /// Every tensor of a head, in payload order.
 pub type TensorTable = heapless::Vec<TensorEntry, MAX_TENSORS>;
@@ -28,6 +28,9 @@ pub type TensorTable = heapless::Vec<TensorEntry, MAX_TENSORS>;
 /// A parameter group of the head.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Param {
+    /// Per-dimension input standardization `x * weight + bias` (`weight = 1 / std`,
+    /// `bias = -mean / std` of the training features; fixed, not learned).
+    InputNorm,
     /// Learned per-slot embedding (per-observation input only).
     SlotEmbed,
     /// Input LayerNorm.
@@ -113,6 +116,7 @@ impl fmt::Display for TensorEntry {
             Param::BlockLinear(i) if regression => write!(f, "model.mlp_resnet_blocks.{i}.ffn.1")?,
             Param::OutNorm => f.write_str("model.layer_norm2")?,
             Param::Out => f.write_str("model.fc2")?,
+            Param::InputNorm => f.write_str("input_norm")?,
             Param::SlotEmbed => f.write_str("slot_embed")?,
             Param::InNorm => f.write_str("trunk.0")?,
             Param::InProj => f.write_str("trunk.1")?,
@@ -171,6 +175,10 @@ impl HeadSpec {
             push(p, Kind::Bias, [o, 1], 1)
         };
         let (h, d) = (self.in_dim as usize, self.hidden as usize);
+        if self.input_norm {
+            push(Param::InputNorm, Kind::Weight, [h, 1], 1)?;
+            push(Param::InputNorm, Kind::Bias, [h, 1], 1)?;
+        }
         if self.input == InputMode::PerObservation {
             push(Param::SlotEmbed, Kind::Weight, [self.chunk(), h], 2)?;
         }
@@ -200,6 +208,16 @@ impl HeadSpec {
             linear(&mut push, Param::Grip, self.grip_bins(), d)?;
         }
         Ok(out)
+    }
+
+    /// Parameters fixed at training, the payload's first elements: the input standardization's
+    /// `2 H` (none without [`HeadSpec::input_norm`]).
+    pub fn fixed_params(&self) -> usize {
+        if self.input_norm {
+            2 * self.in_dim as usize
+        } else {
+            0
+        }
     }
 
     /// Total number of f32 parameters.
