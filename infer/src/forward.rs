@@ -106,21 +106,23 @@ pub fn forward(
     };
 
     // The trunk's input, one row per slot: the slot's features, or the observation's plus the
-    // slot's learned embedding.
+    // slot's learned embedding; standardized first if the head says so.
     let x = sized(&mut ws.x, rows * h);
     match s.input {
-        InputMode::PerSlot => x.copy_from_slice(features),
+        InputMode::PerSlot => {
+            x.copy_from_slice(features);
+            x.chunks_exact_mut(h).for_each(|row| head.standardize(row));
+        }
         InputMode::PerObservation => {
             let embed = w(Param::SlotEmbed);
             for (r, row) in x.chunks_exact_mut(h).enumerate() {
                 let f = features
                     .get((r / t) * h..(r / t + 1) * h)
                     .unwrap_or_default();
+                row.iter_mut().zip(f).for_each(|(xi, &fi)| *xi = fi);
+                head.standardize(row);
                 let e = embed.get((r % t) * h..(r % t + 1) * h).unwrap_or_default();
-                for ((xi, &fi), &ei) in row.iter_mut().zip(f).zip(e) {
-                    *xi = fi;
-                    *xi += ei;
-                }
+                row.iter_mut().zip(e).for_each(|(xi, &ei)| *xi += ei);
             }
         }
     }

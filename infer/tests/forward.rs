@@ -15,6 +15,7 @@ use actionmap_infer::{forward, Dispatch, Engine, Workspace};
 use faer::Par;
 
 fn specs() -> Vec<HeadSpec> {
+    // Per-observation heads standardize their features here, so both input modes meet it.
     let heatmap = |input, layout, grip_bins| {
         let b = HeadSpec::builder(HeadKind::Heatmap, layout)
             .trans_shape([12, 10, 6])
@@ -22,7 +23,8 @@ fn specs() -> Vec<HeadSpec> {
             .input(input)
             .input_dim(13)
             .widths(24, 2, 16, 8)
-            .grip_bins(grip_bins);
+            .grip_bins(grip_bins)
+            .input_norm(input == InputMode::PerObservation);
         if layout == ActionLayout::XYZ_RPY_G {
             b.rot_shape([6, 6, 6]).build().unwrap()
         } else {
@@ -37,6 +39,7 @@ fn specs() -> Vec<HeadSpec> {
             .chunk(3)
             .input_dim(9)
             .widths(20, 1, 0, 0)
+            .input_norm(true)
             .build()
             .unwrap(),
     ]
