@@ -161,7 +161,8 @@ pub fn decode(bytes: &[u8], path: &Path) -> Result<State, TrainError> {
     };
     let params = read("params")?;
     let (m, v) = (read("adam_m")?, read("adam_v")?);
-    if m.len() != params.len() || v.len() != params.len() {
+    let trained = params.len().saturating_sub(meta.spec.fixed_params());
+    if m.len() != trained || v.len() != trained {
         return Err(bad(
             path,
             "optimizer moments and parameters differ in length",

@@ -52,7 +52,8 @@ impl Preset {
             }
             Preset::Metaworld => {
                 "The MetaWorld benchmark's recipe (bench/metaworld): trunk 256, branch 128, \
-                 24x24x12 grid, the budget rule (--patience 6 every 500 steps, at most 12000 steps)"
+                 24x24x12 grid, standardized features, 4 % of the episodes for validation, the \
+                 budget rule (--patience 6 every 500 steps, at most 12000 steps)"
             }
         }
     }
@@ -110,6 +111,9 @@ pub struct FitConfig {
     pub trans_hidden: usize,
     /// Rotation branch width.
     pub rot_hidden: usize,
+    /// Standardize each feature dimension inside the head (the weights file's `input_norm`:
+    /// the training split's mean and std), so clients send raw features.
+    pub standardize: bool,
     /// Fraction of each task's training episodes kept.
     pub fraction: f64,
     /// Fraction of each task's episodes held out for validation.
@@ -163,6 +167,7 @@ impl Default for FitConfig {
             blocks: 2,
             trans_hidden: 256,
             rot_hidden: 128,
+            standardize: false,
             fraction: 1.0,
             val_fraction: 0.1,
             seed: 0,
@@ -189,6 +194,7 @@ impl FitConfig {
             Preset::Cpu => {}
             Preset::Metaworld => {
                 (c.hidden, c.trans_hidden, c.trans_grid) = (256, 128, [24, 24, 12]);
+                (c.standardize, c.val_fraction) = (true, 0.04);
                 (c.steps, c.patience, c.eval_every) = (12000, 6, 500);
             }
             Preset::Oft => {
@@ -280,6 +286,8 @@ mod tests {
             (256, 128, [24, 24, 12])
         );
         assert_eq!((mw.steps, mw.patience, mw.eval_every), (12000, 6, 500));
+        assert!(mw.standardize && !cpu.standardize);
+        assert_eq!((mw.val_fraction, cpu.val_fraction), (0.04, 0.1));
         let pi = FitConfig::preset(Preset::Pi05);
         assert_eq!(
             (pi.schedule, pi.warmup, pi.lr_end),

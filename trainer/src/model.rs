@@ -4,9 +4,9 @@
 //! Parameters live in one `Vec<f32>` in `HeadSpec::tensors()` order, so the weights file is that
 //! vector behind the core's header, and gradients and optimizer moments use the same layout.
 
-use actionmap_core::loss;
 use actionmap_core::spec::{HeadKind, Kind, Param, TensorEntry};
 use actionmap_core::synth::Rng;
+use actionmap_core::{loss, nn};
 use actionmap_core::{ChunkLogits, HeadSpec, InputMode};
 use rayon::prelude::*;
 
@@ -116,16 +116,25 @@ impl Model {
         let mut rng = Rng::new(seed);
         for t in &tensors {
             let fan_in = match t.param {
-                Param::InNorm | Param::BlockNorm(_) | Param::OutNorm | Param::SlotEmbed => 0,
+                Param::InputNorm
+                | Param::InNorm
+                | Param::BlockNorm(_)
+                | Param::OutNorm
+                | Param::SlotEmbed => 0,
                 _ => linear_in(&tensors, t),
             };
             let dst = &mut params[t.offset..t.offset + t.len()];
             match (t.param, t.kind) {
                 (Param::SlotEmbed, _) => dst.iter_mut().for_each(|p| *p = 0.02 * rng.normal()),
-                (Param::InNorm | Param::BlockNorm(_) | Param::OutNorm, Kind::Weight) => {
-                    dst.fill(1.0)
-                }
-                (Param::InNorm | Param::BlockNorm(_) | Param::OutNorm, Kind::Bias) => dst.fill(0.0),
+                // The input standardization starts as the identity; `fit` sets it from data.
+                (
+                    Param::InputNorm | Param::InNorm | Param::BlockNorm(_) | Param::OutNorm,
+                    Kind::Weight,
+                ) => dst.fill(1.0),
+                (
+                    Param::InputNorm | Param::InNorm | Param::BlockNorm(_) | Param::OutNorm,
+                    Kind::Bias,
+                ) => dst.fill(0.0),
                 _ => {
                     let bound = 1.0 / (fan_in.max(1) as f32).sqrt();
                     dst.iter_mut().for_each(|p| *p = rng.range(-bound, bound));
@@ -190,6 +199,28 @@ impl Model {
         &self.params[t.offset..t.offset + t.len()]
     }
 
+    /// Sets the fixed input standardization (`scale`, `shift` per feature dimension); a head
+    /// without `input_norm` has none to set.
+    pub fn set_input_norm(&mut self, scale: &[f32], shift: &[f32]) {
+        for (kind, src) in [(Kind::Weight, scale), (Kind::Bias, shift)] {
+            if let Some(t) = self
+                .tensors
+                .iter()
+                .find(|t| t.param == Param::InputNorm && t.kind == kind)
+            {
+                self.params[t.offset..t.offset + t.len()].copy_from_slice(src);
+            }
+        }
+    }
+
+    /// The parameters of a tensor the head may lack (empty then).
+    fn p_opt(&self, param: Param, kind: Kind) -> &[f32] {
+        self.tensors
+            .iter()
+            .find(|t| t.param == param && t.kind == kind)
+            .map_or(&[], |t| &self.params[t.offset..t.offset + t.len()])
+    }
+
     /// The gradient slices of a Linear or LayerNorm `param`: (weight, bias).
     fn g2<'g>(&self, grads: &'g mut [f32], param: Param) -> (&'g mut [f32], &'g mut [f32]) {
         let (w, b) = (self.find(param, Kind::Weight), self.find(param, Kind::Bias));
@@ -206,18 +237,27 @@ impl Model {
         let (h, d) = (s.in_dim as usize, s.hidden as usize);
         let rows = batch.rows;
         cache.x0.resize(rows * h, 0.0);
-        match s.input {
-            InputMode::PerSlot => cache.x0.copy_from_slice(&batch.features[..rows * h]),
-            InputMode::PerObservation => {
-                let (t, e) = (s.chunk(), self.p(Param::SlotEmbed, Kind::Weight));
-                cache.x0.par_chunks_mut(h).enumerate().for_each(|(r, x)| {
-                    let (f, er) = (&batch.features[(r / t) * h..][..h], &e[(r % t) * h..][..h]);
-                    for ((xi, &fi), &ei) in x.iter_mut().zip(f).zip(er) {
-                        *xi = fi + ei;
-                    }
-                });
+        // The features, standardized as the core's forward does (`nn::affine` with the fixed
+        // input_norm tensors, empty without it), then the slot embedding.
+        let (scale, shift) = (
+            self.p_opt(Param::InputNorm, Kind::Weight),
+            self.p_opt(Param::InputNorm, Kind::Bias),
+        );
+        let e = self.p_opt(Param::SlotEmbed, Kind::Weight);
+        let t = s.chunk();
+        cache.x0.par_chunks_mut(h).enumerate().for_each(|(r, x)| {
+            let f = match s.input {
+                InputMode::PerSlot => &batch.features[r * h..][..h],
+                InputMode::PerObservation => &batch.features[(r / t) * h..][..h],
+            };
+            x.copy_from_slice(f);
+            nn::affine(x, scale, shift);
+            if s.input == InputMode::PerObservation {
+                x.iter_mut()
+                    .zip(&e[(r % t) * h..][..h])
+                    .for_each(|(xi, &ei)| *xi += ei);
             }
-        }
+        });
         let (g0, b0) = (
             self.p(Param::InNorm, Kind::Weight),
             self.p(Param::InNorm, Kind::Bias),

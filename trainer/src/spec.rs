@@ -73,6 +73,33 @@ pub fn quantile_stats(ds: &Dataset, samples: &[usize]) -> Result<Vec<AxisNorm>, 
         .collect()
 }
 
+/// The input standardization over the given samples' features, per dimension of H (every slot
+/// row of a per-slot file): `(scale, shift)` with `scale = 1 / std` and `shift = -mean / std`
+/// (population std, sums in f64). A dimension that does not vary keeps scale 1 and is only
+/// centred, so a constant input cannot blow up.
+pub fn feature_stats(ds: &Dataset, samples: &[usize]) -> (Vec<f32>, Vec<f32>) {
+    let (h, per) = (ds.h, ds.feature_row_len());
+    let (mut sum, mut sq) = (vec![0.0f64; h], vec![0.0f64; h]);
+    let mut row = vec![0.0f32; per];
+    for &i in samples {
+        ds.features_of(i, &mut row);
+        for (j, &v) in row.iter().enumerate() {
+            sum[j % h] += f64::from(v);
+            sq[j % h] += f64::from(v) * f64::from(v);
+        }
+    }
+    let n = (samples.len() * (per / h.max(1))).max(1) as f64;
+    sum.iter()
+        .zip(&sq)
+        .map(|(&s, &q)| {
+            let mean = s / n;
+            let std = (q / n - mean * mean).max(0.0).sqrt();
+            let scale = if std > 1e-6 { 1.0 / std } else { 1.0 };
+            (scale as f32, (-mean * scale) as f32)
+        })
+        .unzip()
+}
+
 /// The head spec for `ds` under `cfg`, with stats from `samples`.
 pub fn build_spec(
     ds: &Dataset,
@@ -101,7 +128,8 @@ pub fn build_spec(
             InputMode::PerObservation
         })
         .input_dim(ds.h)
-        .widths(cfg.hidden, cfg.blocks, cfg.trans_hidden, cfg.rot_hidden);
+        .widths(cfg.hidden, cfg.blocks, cfg.trans_hidden, cfg.rot_hidden)
+        .input_norm(cfg.standardize);
     if layout.rot().is_some() {
         b = b.rot_shape(cfg.rot_grid);
     }

@@ -12,7 +12,7 @@ use crate::error::TrainError;
 use crate::model::{Cache, Loss, Model};
 use crate::optim::{learning_rate, AdamW};
 use crate::sampler::{same_samples, Sampler};
-use crate::spec::build_spec;
+use crate::spec::{build_spec, feature_stats};
 use crate::split::{split, Split};
 use crate::stopping::{Metric, Stopping, Validation};
 
@@ -75,6 +75,22 @@ pub fn mean_loss(
     })
 }
 
+/// A fit's starting point: [`Model::init`] for `seed`, with the input standardization (if the
+/// spec has one) from the `train` samples' features ([`feature_stats`]).
+pub fn initial_model(
+    ds: &Dataset,
+    spec: actionmap_core::HeadSpec,
+    seed: u64,
+    train: &[usize],
+) -> actionmap_core::Result<Model> {
+    let mut model = Model::init(spec, seed)?;
+    if model.spec.input_norm {
+        let (scale, shift) = feature_stats(ds, train);
+        model.set_input_norm(&scale, &shift);
+    }
+    Ok(model)
+}
+
 /// Trains a head on `ds`.
 pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
     cfg.check()?;
@@ -117,8 +133,9 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
     } = match resumed {
         Some(st) => st,
         None => {
-            let model = Model::init(spec, cfg.seed)?;
-            let opt = AdamW::new(model.params.len(), cfg.weight_decay);
+            let model = initial_model(ds, spec, cfg.seed, &sp.train)?;
+            let trained = model.params.len() - model.spec.fixed_params();
+            let opt = AdamW::new(trained, cfg.weight_decay);
             let fresh = Sampler::new(sp.train.clone(), cfg.seed);
             checkpoint::State {
                 model,
@@ -167,7 +184,9 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
             step,
             cfg.steps,
         );
-        opt.step(&mut model.params, &grads, lr);
+        // The fixed parameters (the input standardization, first in the payload) are not trained.
+        let fixed = model.spec.fixed_params();
+        opt.step(&mut model.params[fixed..], &grads[fixed..], lr);
         done = step + 1;
         let last = done == cfg.steps;
         let val = if !sp.val.is_empty() && cfg.validates_after(done) {
