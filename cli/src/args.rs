@@ -120,12 +120,17 @@ pub struct FitArgs {
     pub trans_hidden: Option<usize>,
     #[arg(long)]
     pub rot_hidden: Option<usize>,
+    /// Standardize each feature dimension inside the head by the training split's mean and
+    /// std (`--standardize false` turns the metaworld preset's off).
+    #[arg(long, num_args = 0..=1, default_missing_value = "true")]
+    pub standardize: Option<bool>,
     /// Stratified per-task fraction of the training episodes to keep.
     #[arg(long, default_value_t = 1.0)]
     pub fraction: f64,
-    /// Fraction of each task's episodes held out for validation.
-    #[arg(long, default_value_t = 0.1)]
-    pub val_fraction: f64,
+    /// Fraction of each task's episodes held out for validation (default 0.1; the metaworld
+    /// preset 0.04, the benchmark's 2 of 52).
+    #[arg(long)]
+    pub val_fraction: Option<f64>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Worker threads (default: all cores).
@@ -374,6 +379,8 @@ pub fn config(a: &FitArgs) -> FitConfig {
         blocks,
         trans_hidden,
         rot_hidden,
+        standardize,
+        val_fraction,
         patience,
         eval_every
     );
@@ -383,7 +390,7 @@ pub fn config(a: &FitArgs) -> FitConfig {
             None => c.set_lr(lr),
         }
     }
-    (c.pad, c.fraction, c.val_fraction, c.seed) = (a.pad, a.fraction, a.val_fraction, a.seed);
+    (c.pad, c.fraction, c.seed) = (a.pad, a.fraction, a.seed);
     (c.layout, c.gripper, c.quiet) = (a.layout, a.gripper, a.quiet);
     c.checkpoint = Some(actionmap_trainer::checkpoint::path_for(&a.output));
     (c.checkpoint_every, c.resume) = (a.checkpoint_every, a.resume);

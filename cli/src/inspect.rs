@@ -25,8 +25,18 @@ pub fn text(model: &Model) -> String {
     );
     let _ = writeln!(
         out,
-        "input     {:?} H = {}\nwidths    hidden {} x {} blocks, trans {}, rot {}",
-        s.input, s.in_dim, s.hidden, s.blocks, s.trans_hidden, s.rot_hidden
+        "input     {:?} H = {}{}\nwidths    hidden {} x {} blocks, trans {}, rot {}",
+        s.input,
+        s.in_dim,
+        if s.input_norm {
+            ", standardized by the head"
+        } else {
+            ""
+        },
+        s.hidden,
+        s.blocks,
+        s.trans_hidden,
+        s.rot_hidden
     );
     let _ = writeln!(
         out,
@@ -58,6 +68,7 @@ pub fn json(model: &Model) -> serde_json::Value {
         "decoder": s.decoder.to_string(),
         "input": format!("{:?}", s.input),
         "in_dim": s.in_dim,
+        "input_norm": s.input_norm,
         "hidden": s.hidden,
         "blocks": s.blocks,
         "trans_hidden": s.trans_hidden,

@@ -128,6 +128,13 @@ fn run(cli: Cli) -> Result<(), CliError> {
                 fitted.split.train.len(),
                 fitted.split.val.len()
             );
+            if fitted.model.spec.input_norm {
+                eprintln!(
+                    "the head standardizes its {} features itself (input_norm: the training \
+                     samples' mean and std), so clients send them raw",
+                    fitted.model.spec.in_dim
+                );
+            }
             eprintln!(
                 "kept step {} of {}: {}",
                 fitted.kept_step, fitted.steps, fitted.reason

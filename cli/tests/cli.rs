@@ -370,12 +370,14 @@ fn fit_without_features_trains_on_the_bundled_metaworld_demonstrations() {
     assert!(err.contains("bundled MetaWorld MT10"), "{err}");
     assert!(err.contains("kept step 2 of 2"), "{err}");
     assert!(err.contains("metaworld-mt10.safetensors"), "{err}");
+    assert!(err.contains("standardizes its 49 features itself"), "{err}");
     assert!(text(&out.stdout).contains("| decoder |"));
     let out = ok(&["inspect", &head, "--json"]);
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     // MetaWorld: 39-D observation + 10-D task one-hot, xyz deltas and the gripper, T = 8.
     assert_eq!(v["layout"], "xyz g");
     assert_eq!(v["in_dim"], 49);
+    assert_eq!(v["input_norm"], true, "the metaworld preset standardizes");
     assert_eq!(v["chunk"], 8);
     assert_eq!(v["trans_hidden"], 128, "{v}");
 }
