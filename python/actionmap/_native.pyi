@@ -80,6 +80,7 @@ class HeadSpec:
         blocks: int = 2,
         trans_hidden: int = 256,
         rot_hidden: int = 128,
+        input_norm: bool = False,
     ) -> "HeadSpec":
         """A spec as `trainer fit` builds one (`pad` defaults to `2 sigma`; `kind` is
         `"heatmap"` or `"l1"`)."""
@@ -103,6 +104,7 @@ class HeadSpec:
     blocks: int
     trans_hidden: int
     rot_hidden: int
+    input_norm: bool
     trans_grid: Grid
     rot_grid: Optional[Grid]
     trans_bins: int
@@ -183,6 +185,9 @@ class Dataset:
         out per task)."""
     def build_spec(self, cfg: "FitConfig", train: Sequence[int]) -> HeadSpec:
         """`trainer fit`'s head spec: layout, gripper values, exact q01/q99 over `train`."""
+    def init_params(self, cfg: "FitConfig", spec: HeadSpec, train: Sequence[int]) -> F32:
+        """`trainer fit`'s initial parameters of `spec` for `cfg`'s seed (`tensors()` order),
+        the input standardization from `train`'s features."""
     def validate(self, spec: HeadSpec, params: npt.NDArray[np.float32], rows: Sequence[int],
                  batch: int) -> tuple[float, float]:
         """`trainer fit`'s validation of a head on `rows`: `(mean loss, spatial MAE)`."""
@@ -208,8 +213,6 @@ class FitConfig:
         """`trainer fit`'s learning rate at step `step` (0-based)."""
     def kept(self, stopping: "Stopping", done: int) -> tuple[int, str]:
         """The step whose weights a fit of `done` steps keeps, and why."""
-    def init_params(self, spec: HeadSpec) -> F32:
-        """`trainer fit`'s initial parameters of `spec` for this seed (`tensors()` order)."""
     def is_rule_step(self, done: int) -> bool:
         """Whether the validation after `done` steps is one the budget rule reads."""
     def validates_after(self, done: int) -> bool:

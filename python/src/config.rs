@@ -5,7 +5,6 @@ use std::path::PathBuf;
 
 use actionmap_core::spec::HeadKind;
 use actionmap_core::{ActionLayout, GripperMap};
-use actionmap_trainer::model::Model;
 use actionmap_trainer::optim::{learning_rate, Schedule};
 use actionmap_trainer::stopping::Metric;
 use actionmap_trainer::{FitConfig as Config, Preset};
@@ -14,7 +13,6 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use crate::error;
-use crate::spec::HeadSpec;
 use crate::stopping::Stopping;
 
 /// A training configuration: a preset's (`trainer fit --preset`) with explicit settings over it.
@@ -69,6 +67,7 @@ macro_rules! plain_fields {
             blocks,
             trans_hidden,
             rot_hidden,
+            standardize,
             fraction,
             val_fraction,
             seed,
@@ -203,18 +202,6 @@ impl FitConfig {
     fn learning_rate(&self, step: usize) -> f32 {
         let c = &self.cfg;
         learning_rate(c.schedule, c.lr, c.lr_end, c.warmup, step, c.steps)
-    }
-
-    /// `trainer fit`'s initial parameters of the head `spec` for this configuration's seed,
-    /// float32 in `HeadSpec.tensors()` order.
-    fn init_params<'py>(
-        &self,
-        py: Python<'py>,
-        spec: PyRef<'_, HeadSpec>,
-    ) -> PyResult<Bound<'py, PyArray1<f32>>> {
-        let model =
-            Model::init(spec.spec.clone(), self.cfg.seed).map_err(|e| error::core("spec", e))?;
-        Ok(PyArray1::from_vec(py, model.params))
     }
 
     /// Whether the validation after `done` steps is one the budget rule reads.

@@ -161,6 +161,27 @@ impl Dataset {
         HeadSpec::new(spec)
     }
 
+    /// `trainer fit`'s initial parameters of the head `spec` for `cfg`'s seed, float32 in
+    /// `HeadSpec.tensors()` order: its initialization, with the input standardization (a spec
+    /// with `input_norm`) from the features of the samples `train`.
+    fn init_params<'py>(
+        &self,
+        py: Python<'py>,
+        cfg: PyRef<'_, FitConfig>,
+        spec: PyRef<'_, HeadSpec>,
+        train: Vec<i64>,
+    ) -> PyResult<Bound<'py, PyArray1<f32>>> {
+        let train = self.rows(train)?;
+        let model = actionmap_trainer::train::initial_model(
+            &self.ds,
+            spec.spec.clone(),
+            cfg.cfg.seed,
+            &train,
+        )
+        .map_err(|e| error::core("spec", e))?;
+        Ok(PyArray1::from_vec(py, model.params))
+    }
+
     /// `trainer fit`'s validation of the head `spec` with parameters `params` on `rows` (in
     /// batches of `batch`): `(mean loss, spatial MAE in robot units with the default decoder)`,
     /// the numbers its budget rule watches.

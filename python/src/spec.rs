@@ -106,7 +106,8 @@ impl HeadSpec {
         layout, q01, q99, chunk, in_dim, *, kind = "heatmap", trans_grid = [48, 48, 24],
         rot_grid = [24, 24, 24], sigma = 0.1, sigma_rot = None, pad = None, rot_periodic = false,
         gripper = (-1.0, 1.0), grip_bins = None, decoder = "topk:10:1.0",
-        per_observation = false, hidden = 512, blocks = 2, trans_hidden = 256, rot_hidden = 128
+        per_observation = false, hidden = 512, blocks = 2, trans_hidden = 256, rot_hidden = 128,
+        input_norm = false
     ))]
     #[allow(clippy::too_many_arguments)]
     fn create(
@@ -130,6 +131,7 @@ impl HeadSpec {
         blocks: usize,
         trans_hidden: usize,
         rot_hidden: usize,
+        input_norm: bool,
     ) -> PyResult<Self> {
         let layout: ActionLayout = layout
             .parse()
@@ -152,7 +154,8 @@ impl HeadSpec {
                 InputMode::PerSlot
             })
             .input_dim(in_dim)
-            .widths(hidden, blocks, trans_hidden, rot_hidden);
+            .widths(hidden, blocks, trans_hidden, rot_hidden)
+            .input_norm(input_norm);
         if let Some(p) = pad {
             b = b.pad(p);
         }
@@ -262,6 +265,12 @@ impl HeadSpec {
     #[getter]
     fn rot_hidden(&self) -> usize {
         self.spec.rot_hidden as usize
+    }
+
+    /// Whether the head standardizes its features (the `input_norm` tensors) before the trunk.
+    #[getter]
+    fn input_norm(&self) -> bool {
+        self.spec.input_norm
     }
 
     /// The translation grid (normalized units).

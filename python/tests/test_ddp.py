@@ -73,20 +73,21 @@ def summary_of(path):
     return json.loads(Path(path).read_text())
 
 
-@pytest.mark.parametrize("head", ["heatmap", "l1"])
-def test_two_ranks_train_the_weights_trainer_fit_trains(features, tmp_path, trainer, head):
+@pytest.mark.parametrize("head,extra", [("heatmap", []), ("l1", []), ("heatmap", ["--standardize"])])
+def test_two_ranks_train_the_weights_trainer_fit_trains(features, tmp_path, trainer, head, extra):
     """The same flags give `trainer fit`'s run: its initial weights, split, spec, batches,
     schedule (cosine after a warm-up), AdamW with weight decay and loss, so the two ranks end
     on its weights and validations up to float summation order. A recipe piece that differed
     (a batch drawn otherwise, another learning rate, torch's own initialization) moves the
     weights by about the learning rate per step, orders of magnitude past the tolerance."""
     flags = ["--head", head, "--steps", "8", "--schedule", "cosine", "--warmup", "2", "--lr-end",
-             "1e-3", "--weight-decay", "0.01", *FLAGS]  # FLAGS: --eval-every 2
+             "1e-3", "--weight-decay", "0.01", *extra, *FLAGS]  # FLAGS: --eval-every 2
     torchrun(features, "-o", tmp_path / "ddp.amap", "--summary", tmp_path / "ddp.json", *flags)
     trainer("fit", features, "-o", tmp_path / "fit.amap", "--summary", tmp_path / "fit.json", *flags)
     ddp, fit = actionmap.load(tmp_path / "ddp.amap"), actionmap.load(tmp_path / "fit.amap")
-    assert ddp.spec == fit.spec
-    init = FitConfig(head=head).init_params(fit.spec)
+    assert ddp.spec == fit.spec and ddp.spec.input_norm == bool(extra)
+    ds, cfg = FeaturesFile(features).native, FitConfig(head=head)
+    init = ds.init_params(cfg, fit.spec, ds.split(cfg)[0].tolist())
     moved = np.abs(fit.params_array - init).max()
     gap = np.abs(ddp.params_array - fit.params_array).max()
     print(f"{head}: largest gap {gap:.3g}, largest move {moved:.3g}")

@@ -8,6 +8,7 @@ import pytest
 import actionmap
 from actionmap._native import PRESETS, ActionMapError, FitConfig, Sampler, Stopping
 
+from actionmap.features import FeaturesFile
 from conftest import write_features
 
 
@@ -93,9 +94,12 @@ def test_init_params_are_trainer_fits_initial_weights(tmp_path, trainer):
                 "--hidden", "16", "--blocks", "1", "--trans-hidden", "8", "--trans-grid", "6x6x4",
                 "--eval-every", "0", "--checkpoint-every", "0", "--quiet")
         fitted = actionmap.load(out)
-        init = FitConfig(head=head, seed=seed).init_params(fitted.spec)
+        ds, cfg = FeaturesFile(data).native, FitConfig(head=head, seed=seed)
+        train = ds.split(cfg)[0].tolist()
+        init = ds.init_params(cfg, fitted.spec, train)
         assert np.array_equal(init, fitted.params_array), head
-        assert not np.array_equal(init, FitConfig(head=head, seed=seed + 1).init_params(fitted.spec))
+        other = FitConfig(head=head, seed=seed + 1)
+        assert not np.array_equal(init, ds.init_params(other, fitted.spec, train))
 
 
 def test_the_loop_rules_are_trainer_fits():

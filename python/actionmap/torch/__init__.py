@@ -3,9 +3,11 @@
 `ActionMapHead` has exactly the published `state_dict` names (`trunk.0` LayerNorm, `trunk.1`
 Linear, `trunk.3.ffn.0` / `trunk.3.ffn.1` for the first residual block, `trans_head.0` /
 `trans_head.2`, `rot_head.0` / `rot_head.2`, `grip_head`, the `trans_centers` / `rot_centers`
-buffers), so `trainer export` output loads with `load_state_dict(strict=True)` and a fine-tuned
-module goes back through `save_weights` or `trainer import` unchanged. `L1RegressionHead` is
-OpenVLA-OFT's L1 head under OFT's names (`model.fc1`, ...), the trainer's `--head l1`.
+buffers; `input_norm.weight` / `input_norm.bias`, the fixed standardization of a head with
+`spec.input_norm`, are buffers too), so `trainer export` output loads with
+`load_state_dict(strict=True)` and a fine-tuned module goes back through `save_weights` or
+`trainer import` unchanged. `L1RegressionHead` is OpenVLA-OFT's L1 head under OFT's names
+(`model.fc1`, ...), the trainer's `--head l1`.
 
 The loss is the paper's: soft cross-entropy per heatmap branch against the Gaussian-blob target
 plus BCE on the gripper logit, each a mean over the chunk slots. The target is never dense:
@@ -81,25 +83,45 @@ def spec_of(source) -> HeadSpec:
     return Head.load(path).spec
 
 
+class InputNorm(nn.Module):
+    """The core's input standardization `x * weight + bias` per feature dimension (`weight` =
+    1 / std, `bias` = -mean / std of the training features): buffers, fixed at training."""
+
+    def __init__(self, width: int):
+        super().__init__()
+        self.register_buffer("weight", torch.ones(width))
+        self.register_buffer("bias", torch.zeros(width))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x * self.weight + self.bias
+
+
 class _Head(nn.Module):
     """What both heads share: the spec, construction from files, weights-file output."""
 
     spec: HeadSpec
 
-    def _add_slot_embedding(self) -> None:
-        """A per-observation head's learned per-slot embedding (`slot_embed.weight`, N(0, 0.02))."""
+    def _add_inputs(self) -> None:
+        """The layers before the trunk: a standardizing head's fixed input affine
+        (`input_norm`), a per-observation head's learned per-slot embedding (`slot_embed.weight`,
+        N(0, 0.02))."""
+        if self.spec.input_norm:
+            self.input_norm = InputNorm(self.spec.in_dim)
         if self.spec.per_observation:
             self.slot_embed = nn.Embedding(self.spec.chunk, self.spec.in_dim)
             nn.init.normal_(self.slot_embed.weight, std=0.02)
 
     def _inputs(self, features: torch.Tensor) -> torch.Tensor:
-        """The trunk's input rows `[..., T, H]`, the shape checked (slot embedding added)."""
+        """The trunk's input rows `[..., T, H]`, the shape checked (standardized, slot embedding
+        added)."""
         want = tuple(self.spec.feature_shape)
         if tuple(features.shape[-len(want):]) != want:
             raise ActionMapError(
                 f"features: shape {tuple(features.shape)} must end in {want} "
                 "((T, H) per slot or (H,) per observation)"
             )
+        if self.spec.input_norm:
+            features = self.input_norm(features)
         if self.spec.per_observation:
             return features.unsqueeze(-2) + self.slot_embed.weight
         return features
@@ -114,7 +136,7 @@ class _Head(nn.Module):
 
     def load_params(self, params: np.ndarray) -> None:
         """Sets the parameters from a flat float32 vector in `HeadSpec.tensors()` order (a
-        weights file's payload, `FitConfig.init_params`), checked against the spec by the core."""
+        weights file's payload, `FeaturesFile.native.init_params`), checked against the spec by the core."""
         state = {k: torch.from_numpy(v) for k, v in Head(self.spec, params).state_dict().items()}
         # The bin-center buffers come from the spec, which the module already holds.
         state.update({k: v for k, v in self.state_dict().items() if k.endswith("_centers")})
@@ -166,7 +188,7 @@ class ActionMapHead(_Head):
             raise ActionMapError(f"an ActionMapHead needs a heatmap spec, got {spec.kind!r}")
         self.spec = spec
         h, d = spec.in_dim, spec.hidden
-        self._add_slot_embedding()
+        self._add_inputs()
         self.trunk = nn.Sequential(
             nn.LayerNorm(h),
             nn.Linear(h, d),
@@ -238,7 +260,7 @@ class L1RegressionHead(_Head):
         if spec.kind != "l1":
             raise ActionMapError(f"an L1RegressionHead needs an l1 spec, got {spec.kind!r}")
         self.spec = spec
-        self._add_slot_embedding()
+        self._add_inputs()
         self.model = _MLPResNet(spec)
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:

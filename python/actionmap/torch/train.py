@@ -42,7 +42,7 @@ from . import head_for
 # `trainer fit`'s recipe flags whose value, when given, overrides the preset's (FitConfig's names).
 RECIPE = ["head", "steps", "batch", "lr", "lr_end", "schedule", "warmup", "weight_decay",
           "trans_grid", "rot_grid", "sigma", "pad", "hidden", "blocks", "trans_hidden",
-          "rot_hidden", "fraction", "val_fraction", "seed", "layout", "gripper", "eval_every",
+          "rot_hidden", "standardize", "fraction", "val_fraction", "seed", "layout", "gripper", "eval_every",
           "quiet", "checkpoint_every", "resume", "patience", "metric", "save_at"]
 
 
@@ -59,6 +59,12 @@ def gripper_arg(s: str) -> tuple[float, float]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"gripper {s!r}: expected OPEN,CLOSE like -1,1") from None
     return a, b
+
+
+def bool_arg(s: str) -> bool:
+    if s not in ("true", "false"):
+        raise argparse.ArgumentTypeError(f"{s!r}: expected true or false")
+    return s == "true"
 
 
 def steps_arg(s: str) -> list[int]:
@@ -85,8 +91,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--schedule", choices=["constant", "cosine"])
     p.add_argument("--trans-grid", type=grid_arg, help="translation grid, e.g. 48x48x24")
     p.add_argument("--rot-grid", type=grid_arg, help="rotation grid, e.g. 24x24x24")
+    p.add_argument("--standardize", type=bool_arg, nargs="?", const=True,
+                   help="standardize each feature dimension inside the head by the training "
+                        "split's mean and std (`--standardize false` turns the metaworld preset's off)")
     p.add_argument("--fraction", type=float, help="stratified per-task fraction of the training episodes to keep (default 1)")
-    p.add_argument("--val-fraction", type=float, help="fraction of each task's episodes held out for validation (default 0.1)")
+    p.add_argument("--val-fraction", type=float, help="fraction of each task's episodes held out for validation (default 0.1; the metaworld preset 0.04)")
     p.add_argument("--seed", type=int, help="seed of the split, initialization and batch order (default 0)")
     p.add_argument("--threads", type=int, help="torch and validation threads per process")
     p.add_argument("--layout", help='action layout, e.g. "xyz rpy g" (default: metadata, else from D)')
@@ -187,7 +196,7 @@ def train(a: argparse.Namespace, rank: int, world: int, device: torch.device) ->
     spec = data.native.build_spec(cfg, train_idx.tolist())
     # `trainer fit`'s initial weights for the seed: the same starting point, not torch's draw.
     module = head_for(spec)
-    module.load_params(cfg.init_params(spec))
+    module.load_params(data.native.init_params(cfg, spec, train_idx.tolist()))
     module = module.to(device)
     opt = torch.optim.AdamW(module.parameters(), lr=cfg.lr, betas=(0.9, 0.999), eps=1e-8,
                             weight_decay=cfg.weight_decay)
