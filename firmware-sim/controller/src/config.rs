@@ -42,6 +42,32 @@ impl Default for UnitSize {
     }
 }
 
+/// How the controller spreads a frame's decode units over ticks ([`Config::pace`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Pace {
+    /// [`Config::units_per_tick`] units every tick until the frame is decoded: the decode
+    /// ends as early as the budget allows, and every tick of it costs the full budget.
+    #[default]
+    Fixed,
+    /// A frame's units spread evenly over the `ticks` ticks from its arrival (the tick it is
+    /// received in is the first), the last of them kept in reserve: each tick runs
+    /// `ceil(remaining / (ticks left - 1))` units, at least one and at most
+    /// [`Config::units_per_tick`]. The remaining units are counted from the units the last
+    /// decoded frame of the same payload took (every frame of a head, decoder and unit size
+    /// takes the same number but for the top-k visits, which can take a few more units when
+    /// [`UnitSize::decode_bins`] is below `k` chunks of the top-k pass); without one (the first
+    /// frame), once that count is spent (the reserve tick's case when a frame takes more), or
+    /// once the `ticks` have passed, a tick runs the full [`Config::units_per_tick`]. With
+    /// `units_per_tick >= ceil(units / (ticks - 1))` a frame is decoded within its `ticks` (a
+    /// frame taking more than the count, within them while the surplus fits the reserve
+    /// tick; [`crate::Stats::late_decodes`] counts the others). `ticks` should leave room
+    /// before the next frame arrives: a frame arriving first supersedes the one in progress.
+    Spread {
+        /// Ticks from a frame's arrival within which its decode should finish.
+        ticks: u32,
+    },
+}
+
 /// Everything the controller is told.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Config {
@@ -59,10 +85,13 @@ pub struct Config {
     pub gate: Gate,
     /// Ticks a changed gripper request must persist before it is commanded.
     pub debounce_ticks: u32,
-    /// Decode units (bounded steps of the forward pass, decode or confidence) spent per tick
-    /// on a pending frame; the default 4 is at most about 200k instructions, 0.4 ms of a
-    /// 480 MHz Cortex-M7.
+    /// Most decode units (bounded steps of the forward pass, decode or confidence) spent per
+    /// tick on a pending frame: every tick's with [`Pace::Fixed`], the cap with
+    /// [`Pace::Spread`]; the default 4 is at most about 200k instructions, 0.4 ms of a 480 MHz
+    /// Cortex-M7.
     pub units_per_tick: u8,
+    /// How a frame's units are spread over ticks (default [`Pace::Fixed`]).
+    pub pace: Pace,
     /// How much one unit of each kind does.
     pub unit: UnitSize,
     /// Decoder for frames; `None` uses the head's own.
@@ -80,6 +109,7 @@ impl Default for Config {
             gate: Gate::default(),
             debounce_ticks: 30,
             units_per_tick: 4,
+            pace: Pace::Fixed,
             unit: UnitSize::default(),
             decoder: None,
         }
@@ -95,6 +125,14 @@ fn positive(field: &'static str, value: f32) -> Result<(), Error> {
 }
 
 impl Config {
+    /// The ticks of a [`Pace::Spread`] (1 for [`Pace::Fixed`], which has no such setting).
+    fn pace_ticks(&self) -> u32 {
+        match self.pace {
+            Pace::Fixed => 1,
+            Pace::Spread { ticks } => ticks,
+        }
+    }
+
     /// Checks every setting.
     pub fn validate(&self) -> Result<(), Error> {
         positive("tick_hz", self.tick_hz)?;
@@ -103,6 +141,7 @@ impl Config {
             ("watchdog_ticks", self.watchdog_ticks),
             ("debounce_ticks", self.debounce_ticks),
             ("units_per_tick", u32::from(self.units_per_tick)),
+            ("pace.ticks", self.pace_ticks()),
             ("unit.forward_macs", self.unit.forward_macs),
             ("unit.decode_bins", self.unit.decode_bins),
             ("unit.confidence_bins", self.unit.confidence_bins),

@@ -7,14 +7,14 @@
 //!   of velocity within `max_acc` per tick, on every axis ([`crate::limits`]);
 //! - a refused input never disturbs the plan in force; it is reported as an [`Event`];
 //! - no allocation, no panic, at most [`MAX_RECV`] messages and
-//!   [`Config::units_per_tick`] decode units per tick.
+//!   [`Config::units_per_tick`] decode units per tick (fewer with [`Pace::Spread`]).
 
 use actionmap_core::kernels::{Kernels, Portable};
 use actionmap_core::spec::HeadKind;
 use actionmap_core::{Anchor, Carry, ChunkModes, Decoder, Head, HeadSpec, TopK};
 
 use crate::chunk::{Chunk, Step, AXES, MAX_STEPS};
-use crate::config::Config;
+use crate::config::{Config, Pace};
 use crate::error::Error;
 use crate::event::{Event, HoldReason, Reject};
 use crate::gate::Verdict;
@@ -22,7 +22,7 @@ use crate::gripper::Debounce;
 use crate::interp::Plan;
 use crate::job::{confidence_decoder, Ctx, Job, Progress};
 use crate::limits::{Clip, Limiter};
-use crate::queue::{Link, Msg};
+use crate::queue::{Link, Msg, Payload};
 use crate::watchdog::Watchdog;
 
 /// Most messages taken from the link per tick (the rest wait for the next tick).
@@ -77,6 +77,8 @@ pub struct Stats {
     pub superseded: u64,
     /// Decode units run.
     pub decode_units: u64,
+    /// Frames decoded after their [`Pace::Spread`] ticks had passed.
+    pub late_decodes: u64,
     /// Holds entered.
     pub holds: u64,
     /// Steps run slower for low confidence.
@@ -113,6 +115,11 @@ pub struct Controller<'a, 'f, const K: usize = 16, const M: usize = 256, Kr = Po
     limiter: Limiter,
     plan: Option<Plan>,
     job: Option<Job<'f>>,
+    /// The tick the job arrived in and the units it has run.
+    job_start: u64,
+    job_units: u32,
+    /// Units the last decoded frame of each payload (logits, features) took; 0: none yet.
+    frame_units: [u32; 2],
     watchdog: Watchdog,
     gripper: Debounce,
     mode: Mode,
@@ -121,6 +128,14 @@ pub struct Controller<'a, 'f, const K: usize = 16, const M: usize = 256, Kr = Po
     slowed: bool,
     clamp_reported: bool,
     stats: Stats,
+}
+
+/// Where [`Controller`] keeps the unit count of a frame with `payload`.
+fn payload_index(payload: Payload) -> usize {
+    match payload {
+        Payload::Logits => 0,
+        Payload::Features => 1,
+    }
 }
 
 /// Pushes `e`, counting it as dropped when the tick's list is full.
@@ -259,6 +274,9 @@ impl<'a, 'f, const K: usize, const M: usize, Kr: Kernels> Controller<'a, 'f, K, 
             limiter,
             plan: None,
             job: None,
+            job_start: 0,
+            job_units: 0,
+            frame_units: [0; 2],
             watchdog: Watchdog::new(cfg.watchdog_ticks),
             gripper: Debounce::new(cfg.debounce_ticks, false),
             mode: Mode::Holding(HoldReason::Startup),
@@ -377,7 +395,10 @@ impl<'a, 'f, const K: usize, const M: usize, Kr: Kernels> Controller<'a, 'f, K, 
                         self.supersede(job, link, events);
                     }
                     match Job::new(frame, &self.spec, self.head.is_some()) {
-                        Ok(job) => self.job = Some(job),
+                        Ok(job) => {
+                            self.job = Some(job);
+                            (self.job_start, self.job_units) = (now, 0);
+                        }
                         Err((reason, frame)) => {
                             self.stats.rejected += 1;
                             let e = Event::Rejected {
@@ -408,6 +429,25 @@ impl<'a, 'f, const K: usize, const M: usize, Kr: Kernels> Controller<'a, 'f, K, 
         link.release(job.into_buffer());
     }
 
+    /// The decode units the pending job may run at `now` ([`Pace`]).
+    fn tick_budget(&self, now: u64) -> u32 {
+        let cap = u32::from(self.cfg.units_per_tick);
+        let (Pace::Spread { ticks }, Some(job)) = (self.cfg.pace, self.job.as_ref()) else {
+            return cap;
+        };
+        let expected = self.frame_units.get(payload_index(job.payload()));
+        let expected = expected.copied().unwrap_or(0);
+        // The ticks left in the budget, this one included, but the last: kept for the units
+        // the count misses.
+        let left = u64::from(ticks).saturating_sub(now.saturating_sub(self.job_start));
+        let remaining = u64::from(expected.saturating_sub(self.job_units));
+        if left == 0 || remaining == 0 {
+            return cap;
+        }
+        let share = remaining.div_ceil(left.saturating_sub(1).max(1));
+        u32::try_from(share).map_or(cap, |n| n.clamp(1, cap))
+    }
+
     /// Spends the tick's decode budget on the pending job.
     fn work_units<L: Link<'f>>(
         &mut self,
@@ -416,7 +456,7 @@ impl<'a, 'f, const K: usize, const M: usize, Kr: Kernels> Controller<'a, 'f, K, 
         events: &mut heapless::Vec<Event, MAX_EVENTS>,
         accepted: &mut Option<u32>,
     ) {
-        for _ in 0..self.cfg.units_per_tick {
+        for _ in 0..self.tick_budget(now) {
             let Some(job) = self.job.as_mut() else { break };
             let carries = matches!(self.decoder, Decoder::Chain(c) if c.carry != Carry::Off);
             let anchor = if carries && job.chooses_next() {
@@ -439,8 +479,9 @@ impl<'a, 'f, const K: usize, const M: usize, Kr: Kernels> Controller<'a, 'f, K, 
                 kernels: &self.kernels,
             };
             self.stats.decode_units += 1;
+            self.job_units = self.job_units.saturating_add(1);
             let progress = job.unit(&mut ctx);
-            let seq = job.seq();
+            let (seq, payload) = (job.seq(), job.payload());
             if progress == Progress::Pending {
                 continue;
             }
@@ -448,7 +489,17 @@ impl<'a, 'f, const K: usize, const M: usize, Kr: Kernels> Controller<'a, 'f, K, 
                 link.release(job.into_buffer());
             }
             match progress {
-                Progress::Done(chunk) => self.offer(now, chunk, events, accepted),
+                Progress::Done(chunk) => {
+                    if let Some(n) = self.frame_units.get_mut(payload_index(payload)) {
+                        *n = self.job_units;
+                    }
+                    if let Pace::Spread { ticks } = self.cfg.pace {
+                        if now.saturating_sub(self.job_start) >= u64::from(ticks) {
+                            self.stats.late_decodes += 1;
+                        }
+                    }
+                    self.offer(now, chunk, events, accepted);
+                }
                 Progress::Failed(reason) => {
                     self.stats.rejected += 1;
                     report(events, &mut self.stats, Event::Rejected { seq, reason });

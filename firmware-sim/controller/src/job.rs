@@ -12,8 +12,10 @@
 //! the step; a chain decoder ends with one more, the choice of one mode per slot over the chunk
 //! ([`HeadSpec::chain_actions`], `O(T * MAX_MODES^2)`), anchored with `:carry` on the plan's
 //! step at the frame's observation tick, which the controller knows exactly. The controller
-//! spends [`crate::Config::units_per_tick`] units per tick, so the tick's worst case is its own
-//! constant work plus that many of the costliest unit, whatever the grid. Every decoder but the
+//! spends at most [`crate::Config::units_per_tick`] units per tick (all of them, or with
+//! [`crate::Pace::Spread`] the frame's units spread over the ticks until it is due), so the
+//! tick's worst case is its own constant work plus that many of the costliest unit, whatever
+//! the grid. Every decoder but the
 //! full-grid soft-argmax selects, and only those are run here.
 //!
 //! The confidence uses the decoder's exponential switched to the core's branch-free
@@ -184,6 +186,11 @@ impl<'f> Job<'f> {
     /// The frame's sequence number.
     pub fn seq(&self) -> u32 {
         self.frame.seq
+    }
+
+    /// What the frame holds.
+    pub fn payload(&self) -> Payload {
+        self.frame.payload
     }
 
     /// The tick of the frame's observation.
