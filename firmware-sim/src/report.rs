@@ -85,6 +85,45 @@ pub fn histogram(ns: &[u32]) -> Vec<Bucket> {
         .collect()
 }
 
+/// Decode units per tick: their percentiles (nearest rank) and how many ticks ran each count.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Units {
+    /// Median.
+    pub p50: u32,
+    /// 90th percentile.
+    pub p90: u32,
+    /// 99th percentile.
+    pub p99: u32,
+    /// Largest.
+    pub max: u32,
+    /// Mean.
+    pub mean: f64,
+    /// Ticks per unit count (counts that occurred).
+    pub ticks_with: BTreeMap<u32, u64>,
+}
+
+/// The [`Units`] of per-tick unit counts.
+pub fn units(per_tick: &[u8]) -> Units {
+    let mut v: Vec<u32> = per_tick.iter().map(|&u| u32::from(u)).collect();
+    v.sort_unstable();
+    let at = |q: f64| {
+        let i = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len().max(1)) - 1;
+        v.get(i).copied().unwrap_or(0)
+    };
+    let mut ticks_with = BTreeMap::new();
+    for &u in &v {
+        *ticks_with.entry(u).or_insert(0) += 1;
+    }
+    Units {
+        p50: at(0.5),
+        p90: at(0.9),
+        p99: at(0.99),
+        max: at(1.0),
+        mean: v.iter().map(|&u| f64::from(u)).sum::<f64>() / v.len().max(1) as f64,
+        ticks_with,
+    }
+}
+
 /// One safety event.
 #[derive(Debug, Clone, Serialize)]
 pub struct EventEntry {
@@ -122,6 +161,8 @@ pub struct Report {
     pub skipped_periods: u64,
     /// Controller compute time per tick.
     pub tick_us: Percentiles,
+    /// Decode units run per tick.
+    pub tick_units: Units,
     /// Its histogram.
     pub tick_histogram: Vec<Bucket>,
     /// Wake-up lateness after each deadline (real time only).
@@ -152,6 +193,11 @@ pub struct Report {
     pub policy_dropped: u64,
     /// FNV-1a of every tick's setpoint and gripper bits (equal for bit-identical runs).
     pub trajectory_hash: String,
+    /// Every accepted chunk's tick, sequence number and age then (ticks since its
+    /// observation; `null` when the gate dropped it at once).
+    pub accepted: Vec<(u64, u32, Option<u64>)>,
+    /// The accepted chunks' age at acceptance, ticks: mean and largest.
+    pub accepted_age: (f64, u64),
     /// Trajectory every 10 ticks.
     pub trajectory: Vec<Sample>,
     /// Figures written.
@@ -180,6 +226,7 @@ impl Report {
             deadline_misses: rec.deadline_misses,
             skipped_periods: rec.skipped_periods,
             tick_us: percentiles(&rec.tick_ns),
+            tick_units: units(&rec.tick_units),
             tick_histogram: histogram(&rec.tick_ns),
             wake_late_us: realtime.then(|| percentiles(&rec.wake_late_ns)),
             jitter_us: realtime.then(|| percentiles(&jitter)),
@@ -208,6 +255,7 @@ impl Report {
                 "rejected": s.rejected,
                 "superseded": s.superseded,
                 "decode_units": s.decode_units,
+                "late_decodes": s.late_decodes,
                 "holds": s.holds,
                 "slowed_steps": s.slowed_steps,
                 "velocity_clip_ticks": s.velocity_clips,
@@ -219,6 +267,13 @@ impl Report {
             policy_sent: rec.policy_sent,
             policy_dropped: rec.policy_dropped,
             trajectory_hash: format!("{:016x}", rec.hash),
+            accepted: rec.accepted.clone(),
+            accepted_age: {
+                let ages: Vec<u64> = rec.accepted.iter().filter_map(|a| a.2).collect();
+                let n = ages.len().max(1) as f64;
+                let mean = ages.iter().sum::<u64>() as f64 / n;
+                (mean, ages.iter().copied().max().unwrap_or(0))
+            },
             trajectory: rec.samples.clone(),
             figures: Vec::new(),
         }

@@ -102,6 +102,11 @@ pub struct Record {
     pub skipped_periods: u64,
     /// Controller compute time per tick, ns.
     pub tick_ns: Vec<u32>,
+    /// Decode units run per tick.
+    pub tick_units: Vec<u8>,
+    /// Every accepted chunk: the tick it was accepted in, its sequence number and its age
+    /// then (ticks since its observation; `None` when the gate dropped it in that tick).
+    pub accepted: Vec<(u64, u32, Option<u64>)>,
     /// Wake-up lateness per tick, ns (real time only).
     pub wake_late_ns: Vec<u32>,
     /// Allocations by the loop's threads (control and policy) between its start and end.
@@ -143,6 +148,8 @@ impl Recorder {
                 deadline_misses: 0,
                 skipped_periods: 0,
                 tick_ns: Vec::with_capacity(n),
+                tick_units: Vec::with_capacity(n),
+                accepted: Vec::with_capacity(n),
                 wake_late_ns: Vec::with_capacity(n),
                 allocations_in_loop: 0,
                 allocations_process: 0,
@@ -159,11 +166,17 @@ impl Recorder {
         }
     }
 
-    fn record(&mut self, o: &Output, plant: &Plant, tick_ns: u32) {
+    fn record(&mut self, o: &Output, plant: &Plant, tick_ns: u32, units: u64, obs: Option<u64>) {
         let r = &mut self.rec;
         r.ticks += 1;
         if r.tick_ns.len() < r.tick_ns.capacity() {
             r.tick_ns.push(tick_ns);
+            r.tick_units.push(u8::try_from(units).unwrap_or(u8::MAX));
+        }
+        if let Some(seq) = o.accepted {
+            if r.accepted.len() < r.accepted.capacity() {
+                r.accepted.push((o.tick, seq, obs.map(|t| o.tick - t)));
+            }
         }
         for e in &o.events {
             if r.events.len() < r.events.capacity() {
@@ -370,11 +383,13 @@ pub fn run(
                         sender.deliver(msg);
                     }
                 }
+                let units = ctl.stats().decode_units;
                 let t0 = Instant::now();
                 let o = ctl.tick(now, &mut link);
                 let dt = ns(t0.elapsed());
                 plant.step(&o.setpoint, o.gripper);
-                rec.record(&o, &plant, dt);
+                let units = ctl.stats().decode_units - units;
+                rec.record(&o, &plant, dt, units, ctl.plan_chunk().map(|c| c.obs_tick));
             }
             rec.rec.allocations_process = allocations() - a0;
             rec.rec.allocations_in_loop = thread_allocations() - t0;
@@ -422,11 +437,13 @@ pub fn run(
                     wait_until(deadline, spin);
                     let late = Instant::now().saturating_duration_since(deadline);
                     shared.publish(k, &plant.pose);
+                    let units = ctl.stats().decode_units;
                     let t0 = Instant::now();
                     let o = ctl.tick(k, &mut link);
                     let dt = ns(t0.elapsed());
                     plant.step(&o.setpoint, o.gripper);
-                    rec.record(&o, &plant, dt);
+                    let units = ctl.stats().decode_units - units;
+                    rec.record(&o, &plant, dt, units, ctl.plan_chunk().map(|c| c.obs_tick));
                     if rec.rec.wake_late_ns.len() < rec.rec.wake_late_ns.capacity() {
                         rec.rec.wake_late_ns.push(ns(late));
                     }
