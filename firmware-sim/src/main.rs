@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Duration;
 
-use actionmap_controller::Config;
+use actionmap_controller::{Config, Pace, UnitSize};
 use actionmap_core::{synth, Decoder, Head};
 use actionmap_host::kernels::Dispatch;
 use actionmap_host::synthetic::Synthetic;
@@ -54,10 +54,19 @@ struct Args {
     /// The features file replayed by --head (default: the trainer's synthetic set).
     #[arg(long)]
     features: Option<PathBuf>,
-    /// Decode units per tick (each bounded by the controller's unit sizes: a 48x48x24 chunk of
-    /// 8 slots is about 1,400 units, decoded in about 45 ticks at the default).
-    #[arg(long, default_value_t = 32)]
+    /// Most decode units per tick (each bounded by the controller's unit sizes): the cap of the
+    /// spread, or every tick's with --spread-ticks 0.
+    #[arg(long, default_value_t = 16)]
     units_per_tick: u8,
+    /// Spread each frame's decode units evenly over this many ticks from its arrival (the
+    /// controller's Pace::Spread; the last tick is a reserve); 0: --units-per-tick every tick
+    /// until decoded (Pace::Fixed, the Cortex-M7 image's pace).
+    #[arg(long, default_value_t = 80)]
+    spread_ticks: u32,
+    /// Logits a top-k decode unit reads (the Cortex-M7's unit: 1024). On the host 4096 makes a
+    /// chunk-maxima unit cost about what a 512-bin confidence unit does.
+    #[arg(long, default_value_t = 4096)]
+    decode_bins: u32,
     /// Decoder of the chunks (default: the head's), e.g. chain:16:0.3:0.2:1.0:carry; its k
     /// must fit the controller's top-k capacity of 16.
     #[arg(long)]
@@ -160,6 +169,14 @@ fn run(a: &Args) -> Result<(), SimError> {
     }
     let config = Config {
         units_per_tick: a.units_per_tick,
+        pace: match a.spread_ticks {
+            0 => Pace::Fixed,
+            ticks => Pace::Spread { ticks },
+        },
+        unit: UnitSize {
+            decode_bins: a.decode_bins,
+            ..UnitSize::default()
+        },
         decoder: a.decoder,
         ..Config::default()
     };
@@ -256,6 +273,12 @@ fn run(a: &Args) -> Result<(), SimError> {
         "chunk": spec.chunk(),
         "decoder": spec.decoder.to_string(),
         "units_per_tick": a.units_per_tick,
+        "spread_ticks": a.spread_ticks,
+        "unit": {
+            "forward_macs": config.unit.forward_macs,
+            "decode_bins": config.unit.decode_bins,
+            "confidence_bins": config.unit.confidence_bins,
+        },
         "faults": a.faults,
         "kernels": setup.kernels.name(),
     });
@@ -271,6 +294,12 @@ fn run(a: &Args) -> Result<(), SimError> {
             j.p50, j.p99, j.max
         );
     }
+    let u = &report.tick_units;
+    let s = &rec.stats;
+    println!(
+        "decode units per tick p50 {}, p99 {}, max {}; {} frames superseded, {} decoded late; chunks accepted at age mean {:.1}, max {} ticks",
+        u.p50, u.p99, u.max, s.superseded, s.late_decodes, report.accepted_age.0, report.accepted_age.1
+    );
     println!(
         "tracking error mean {:.4}, max {:.4}; {} safety events {:?}; trajectory hash {}",
         report.tracking_error.mean,

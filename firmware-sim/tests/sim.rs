@@ -3,7 +3,7 @@
 
 use std::process::Command;
 
-use actionmap_controller::Config;
+use actionmap_controller::{Config, Pace, UnitSize};
 use actionmap_core::synth;
 use actionmap_host::kernels::Dispatch;
 use firmware_sim::alloc_count::Counting;
@@ -152,6 +152,76 @@ fn the_coherent_decoder_runs_in_the_loop_without_allocating_in_bounded_units() {
     );
 }
 
+/// A mock-clock run of the 24x24x12 logits with `config`.
+fn run_with(config: Config, ticks: u64) -> Record {
+    let spec = synthetic_spec([24, 24, 12], 8).unwrap();
+    let source = Source::Synthetic {
+        rng: synth::Rng::new(5),
+        goal_ticks: 1000,
+    };
+    let setup = Setup {
+        ticks,
+        policy_hz: 10.0,
+        input: Input::Logits,
+        clock: Clock::Mock { latency: 30 },
+        faults: Faults::default(),
+        config,
+        kernels: Dispatch::detect(),
+    };
+    sim::run(&setup, SimPolicy::new(source, spec), None).unwrap()
+}
+
+#[test]
+fn the_spread_pace_decodes_every_frame_within_its_ticks_in_even_shares() {
+    let (budget, cap) = (80u32, 16u8);
+    let host = |pace| Config {
+        units_per_tick: cap,
+        pace,
+        unit: UnitSize {
+            decode_bins: 4096,
+            ..UnitSize::default()
+        },
+        ..Config::default()
+    };
+    // 31 observations; the last one's frame is not delivered before the end.
+    let ticks = 3020;
+    let fixed = run_with(host(Pace::Fixed), ticks);
+    let spread = run_with(host(Pace::Spread { ticks: budget }), ticks);
+    for r in [&fixed, &spread] {
+        assert_eq!(r.allocations_in_loop, 0);
+        assert_eq!(
+            (r.stats.superseded, r.stats.rejected),
+            (0, 0),
+            "{:?}",
+            r.stats
+        );
+        assert_eq!(r.accepted.len(), 30, "one chunk per 100 ms");
+        assert!(r.tick_units.iter().all(|&u| u <= cap));
+    }
+    assert_eq!(spread.stats.late_decodes, 0);
+    // Every frame takes the same units; the first (no count yet) runs at the cap, the others
+    // in even shares over the budget but its reserve tick, arriving 30 ticks after their
+    // observation: accepted at age 30 + budget - 2, not at 30 + units / cap.
+    let units = spread.stats.decode_units / 30;
+    assert_eq!(spread.stats.decode_units, units * 30);
+    assert_eq!(fixed.stats.decode_units, spread.stats.decode_units);
+    let share = units.div_ceil(u64::from(budget) - 1) as u8;
+    assert!(share < cap / 2, "{units} units a frame");
+    assert!(spread.tick_units[200..].iter().all(|&u| u <= share));
+    let age = |r: &Record| r.accepted.iter().map(|a| a.2.unwrap()).collect::<Vec<_>>();
+    assert!(age(&spread)[1..]
+        .iter()
+        .all(|&a| a == 30 + u64::from(budget) - 2));
+    assert!(age(&fixed)
+        .iter()
+        .all(|&a| a == 30 + units.div_ceil(u64::from(cap)) - 1));
+    // A spread whose share never falls below the cap is the fixed pace: the same ticks, the
+    // same trajectory, bit for bit.
+    let tight = run_with(host(Pace::Spread { ticks: 2 }), ticks);
+    assert_eq!((tight.hash, bits(&tight)), (fixed.hash, bits(&fixed)));
+    assert_eq!(tight.accepted, fixed.accepted);
+}
+
 #[test]
 fn the_loop_does_not_allocate() {
     let mock = run(
@@ -202,6 +272,14 @@ fn command_line_writes_the_report_and_figures() {
         assert!(r["tick_us"][p].as_f64().unwrap() > 0.0, "tick_us.{p}");
     }
     assert_eq!(r["allocations_in_loop"].as_u64(), Some(0));
+    // The default pace: spread, at most 16 units a tick.
+    assert_eq!(r["run"]["spread_ticks"].as_u64(), Some(80));
+    assert!(
+        r["tick_units"]["max"].as_u64().unwrap() <= 16,
+        "{}",
+        r["tick_units"]
+    );
+    assert!(r["accepted"].is_array());
     assert!(!r["safety_events"].as_array().unwrap().is_empty());
     assert!(r["jitter_histogram"].is_array());
     for f in r["figures"].as_array().unwrap() {
@@ -212,8 +290,10 @@ fn command_line_writes_the_report_and_figures() {
 
 #[test]
 fn bad_input_is_a_typed_error_not_a_panic() {
-    let cases: [(&[&str], &str); 4] = [
+    let cases: [(&[&str], &str); 6] = [
         (&["--grid", "4x4"], "expected NXxNYxNZ"),
+        (&["--decode-bins", "0"], "unit.decode_bins = 0"),
+        (&["--units-per-tick", "0"], "units_per_tick = 0"),
         (&["--grid", "300x8x8"], "invalid grid axis"),
         (&["--input", "features"], "needs a trained head"),
         (&["--seconds", "0"], "--seconds 0 must be in"),
