@@ -51,8 +51,8 @@ pub enum Pace {
     Fixed,
     /// A frame's units spread evenly over the `ticks` ticks from its arrival (the tick it is
     /// received in is the first), the last of them kept in reserve: each tick runs
-    /// `ceil(remaining / (ticks left - 1))` units, at least one and at most
-    /// [`Config::units_per_tick`]. The remaining units are counted from the units the last
+    /// `ceil(remaining / (ticks left - 1))` units, at least `min_units` (a small frame is
+    /// decoded early, not stretched over the budget) and at most [`Config::units_per_tick`]. The remaining units are counted from the units the last
     /// decoded frame of the same payload took (every frame of a head, decoder and unit size
     /// takes the same number but for the top-k visits, which can take a few more units when
     /// [`UnitSize::decode_bins`] is below `k` chunks of the top-k pass); without one (the first
@@ -65,6 +65,8 @@ pub enum Pace {
     Spread {
         /// Ticks from a frame's arrival within which its decode should finish.
         ticks: u32,
+        /// Fewest units a tick runs while the frame is pending (1 to `units_per_tick`).
+        min_units: u8,
     },
 }
 
@@ -125,14 +127,6 @@ fn positive(field: &'static str, value: f32) -> Result<(), Error> {
 }
 
 impl Config {
-    /// The ticks of a [`Pace::Spread`] (1 for [`Pace::Fixed`], which has no such setting).
-    fn pace_ticks(&self) -> u32 {
-        match self.pace {
-            Pace::Fixed => 1,
-            Pace::Spread { ticks } => ticks,
-        }
-    }
-
     /// Checks every setting.
     pub fn validate(&self) -> Result<(), Error> {
         positive("tick_hz", self.tick_hz)?;
@@ -141,13 +135,26 @@ impl Config {
             ("watchdog_ticks", self.watchdog_ticks),
             ("debounce_ticks", self.debounce_ticks),
             ("units_per_tick", u32::from(self.units_per_tick)),
-            ("pace.ticks", self.pace_ticks()),
             ("unit.forward_macs", self.unit.forward_macs),
             ("unit.decode_bins", self.unit.decode_bins),
             ("unit.confidence_bins", self.unit.confidence_bins),
         ] {
             if v == 0 {
                 return Err(Error::Config { field, value: 0.0 });
+            }
+        }
+        if let Pace::Spread { ticks, min_units } = self.pace {
+            if ticks == 0 {
+                return Err(Error::Config {
+                    field: "pace.ticks",
+                    value: 0.0,
+                });
+            }
+            if min_units == 0 || min_units > self.units_per_tick {
+                return Err(Error::Config {
+                    field: "pace.min_units",
+                    value: f32::from(min_units),
+                });
             }
         }
         self.limits.validate()?;

@@ -432,7 +432,8 @@ impl<'a, 'f, const K: usize, const M: usize, Kr: Kernels> Controller<'a, 'f, K, 
     /// The decode units the pending job may run at `now` ([`Pace`]).
     fn tick_budget(&self, now: u64) -> u32 {
         let cap = u32::from(self.cfg.units_per_tick);
-        let (Pace::Spread { ticks }, Some(job)) = (self.cfg.pace, self.job.as_ref()) else {
+        let (Pace::Spread { ticks, min_units }, Some(job)) = (self.cfg.pace, self.job.as_ref())
+        else {
             return cap;
         };
         let expected = self.frame_units.get(payload_index(job.payload()));
@@ -445,7 +446,8 @@ impl<'a, 'f, const K: usize, const M: usize, Kr: Kernels> Controller<'a, 'f, K, 
             return cap;
         }
         let share = remaining.div_ceil(left.saturating_sub(1).max(1));
-        u32::try_from(share).map_or(cap, |n| n.clamp(1, cap))
+        let share = u32::try_from(share).unwrap_or(cap);
+        share.max(u32::from(min_units)).min(cap)
     }
 
     /// Spends the tick's decode budget on the pending job.
@@ -493,7 +495,7 @@ impl<'a, 'f, const K: usize, const M: usize, Kr: Kernels> Controller<'a, 'f, K, 
                     if let Some(n) = self.frame_units.get_mut(payload_index(payload)) {
                         *n = self.job_units;
                     }
-                    if let Pace::Spread { ticks } = self.cfg.pace {
+                    if let Pace::Spread { ticks, .. } = self.cfg.pace {
                         if now.saturating_sub(self.job_start) >= u64::from(ticks) {
                             self.stats.late_decodes += 1;
                         }

@@ -151,7 +151,7 @@ fn spread_frames_decode_to_the_fixed_chunks_within_their_ticks_under_the_cap() {
             period * n as u64,
         );
         let spread = run(
-            config(Pace::Spread { ticks: budget }, cap, unit),
+            config(spread(budget, 1), cap, unit),
             &mut frames(&spec(), n),
             period,
             period * n as u64,
@@ -228,7 +228,7 @@ fn a_frame_the_count_underestimates_catches_up_at_the_cap() {
             slot[c * 256 * 5 + 17] = 10.0 - c as f32;
         }
     }
-    let cfg = config(Pace::Spread { ticks: budget }, cap, UnitSize::default());
+    let cfg = config(spread(budget, 1), cap, UnitSize::default());
     let spread = run_on(spec, cfg, &mut data, period, 2 * period);
     let first: u32 = spread.units[..period as usize].iter().sum();
     let second = &spread.units[period as usize..];
@@ -242,17 +242,53 @@ fn a_frame_the_count_underestimates_catches_up_at_the_cap() {
 }
 
 #[test]
-fn a_spread_over_no_ticks_is_a_config_error() {
-    let cfg = config(Pace::Spread { ticks: 0 }, 4, UnitSize::default());
-    let want = Error::Config {
-        field: "pace.ticks",
+fn a_small_frame_runs_the_fewest_units_a_tick_and_finishes_early() {
+    // 36 units a frame: over the 39 ticks one a tick (done in the 36th), with `min_units` 6
+    // in 6 ticks.
+    let (period, budget, cap) = (50u64, 40u32, 8u8);
+    for (min_units, done_after) in [(1u8, 36 - 1), (6, 36 / 6 - 1)] {
+        let cfg = config(spread(budget, min_units), cap, UnitSize::default());
+        let r = run(cfg, &mut frames(&spec(), 3), period, 3 * period);
+        assert_eq!(r.accepted.len(), 3);
+        for (i, (at, _)) in r.accepted.iter().enumerate().skip(1) {
+            assert_eq!(*at, i as u64 * period + done_after, "min_units {min_units}");
+        }
+        let later = &r.units[period as usize..];
+        assert!(later
+            .iter()
+            .all(|&u| u == 0 || u >= u32::from(min_units).min(36)));
+    }
+}
+
+#[test]
+fn a_spread_over_no_ticks_or_without_units_is_a_config_error() {
+    let field = |f| Error::Config {
+        field: f,
         value: 0.0,
     };
-    assert_eq!(cfg.validate(), Err(want));
-    let built: Result<Controller<'_, '_>, Error> =
-        Controller::new(cfg, spec(), None, &mut [], [0.0; 6]);
-    assert_eq!(built.err(), Some(want));
-    assert!(config(Pace::Spread { ticks: 1 }, 4, UnitSize::default())
-        .validate()
-        .is_ok());
+    for (pace, cap, want) in [
+        (spread(0, 1), 4, field("pace.ticks")),
+        (spread(10, 0), 4, field("pace.min_units")),
+        (
+            spread(10, 5),
+            4,
+            Error::Config {
+                field: "pace.min_units",
+                value: 5.0,
+            },
+        ),
+    ] {
+        let cfg = config(pace, cap, UnitSize::default());
+        assert_eq!(cfg.validate(), Err(want));
+        let built: Result<Controller<'_, '_>, Error> =
+            Controller::new(cfg, spec(), None, &mut [], [0.0; 6]);
+        assert_eq!(built.err(), Some(want));
+    }
+    for pace in [spread(1, 1), spread(10, 4)] {
+        assert!(config(pace, 4, UnitSize::default()).validate().is_ok());
+    }
+}
+
+fn spread(ticks: u32, min_units: u8) -> Pace {
+    Pace::Spread { ticks, min_units }
 }
