@@ -63,6 +63,10 @@ struct Args {
     /// until decoded (Pace::Fixed, the Cortex-M7 image's pace).
     #[arg(long, default_value_t = 80)]
     spread_ticks: u32,
+    /// Fewest units a tick of the spread runs while a frame is pending: a frame smaller than
+    /// this many units per tick is decoded early instead of over the whole spread.
+    #[arg(long, default_value_t = 8)]
+    spread_min_units: u8,
     /// Logits a top-k decode unit reads (the Cortex-M7's unit: 1024). On the host 4096 makes a
     /// chunk-maxima unit cost about what a 512-bin confidence unit does.
     #[arg(long, default_value_t = 4096)]
@@ -171,7 +175,10 @@ fn run(a: &Args) -> Result<(), SimError> {
         units_per_tick: a.units_per_tick,
         pace: match a.spread_ticks {
             0 => Pace::Fixed,
-            ticks => Pace::Spread { ticks },
+            ticks => Pace::Spread {
+                ticks,
+                min_units: a.spread_min_units,
+            },
         },
         unit: UnitSize {
             decode_bins: a.decode_bins,
@@ -274,6 +281,7 @@ fn run(a: &Args) -> Result<(), SimError> {
         "decoder": spec.decoder.to_string(),
         "units_per_tick": a.units_per_tick,
         "spread_ticks": a.spread_ticks,
+        "spread_min_units": a.spread_min_units,
         "unit": {
             "forward_macs": config.unit.forward_macs,
             "decode_bins": config.unit.decode_bins,

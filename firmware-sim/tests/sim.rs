@@ -186,7 +186,13 @@ fn the_spread_pace_decodes_every_frame_within_its_ticks_in_even_shares() {
     // 31 observations; the last one's frame is not delivered before the end.
     let ticks = 3020;
     let fixed = run_with(host(Pace::Fixed), ticks);
-    let spread = run_with(host(Pace::Spread { ticks: budget }), ticks);
+    let spread = run_with(
+        host(Pace::Spread {
+            ticks: budget,
+            min_units: 1,
+        }),
+        ticks,
+    );
     for r in [&fixed, &spread] {
         assert_eq!(r.allocations_in_loop, 0);
         assert_eq!(
@@ -217,7 +223,13 @@ fn the_spread_pace_decodes_every_frame_within_its_ticks_in_even_shares() {
         .all(|&a| a == 30 + units.div_ceil(u64::from(cap)) - 1));
     // A spread whose share never falls below the cap is the fixed pace: the same ticks, the
     // same trajectory, bit for bit.
-    let tight = run_with(host(Pace::Spread { ticks: 2 }), ticks);
+    let tight = run_with(
+        host(Pace::Spread {
+            ticks: 2,
+            min_units: 1,
+        }),
+        ticks,
+    );
     assert_eq!((tight.hash, bits(&tight)), (fixed.hash, bits(&fixed)));
     assert_eq!(tight.accepted, fixed.accepted);
 }
@@ -290,10 +302,11 @@ fn command_line_writes_the_report_and_figures() {
 
 #[test]
 fn bad_input_is_a_typed_error_not_a_panic() {
-    let cases: [(&[&str], &str); 6] = [
+    let cases: [(&[&str], &str); 7] = [
         (&["--grid", "4x4"], "expected NXxNYxNZ"),
         (&["--decode-bins", "0"], "unit.decode_bins = 0"),
         (&["--units-per-tick", "0"], "units_per_tick = 0"),
+        (&["--spread-min-units", "17"], "pace.min_units = 17"),
         (&["--grid", "300x8x8"], "invalid grid axis"),
         (&["--input", "features"], "needs a trained head"),
         (&["--seconds", "0"], "--seconds 0 must be in"),
