@@ -55,8 +55,9 @@ struct Args {
     #[arg(long)]
     features: Option<PathBuf>,
     /// Most decode units per tick (each bounded by the controller's unit sizes): the cap of the
-    /// spread, or every tick's with --spread-ticks 0.
-    #[arg(long, default_value_t = 16)]
+    /// spread (what the first frame and a decode behind its spread run), or every tick's with
+    /// --spread-ticks 0.
+    #[arg(long, default_value_t = 32)]
     units_per_tick: u8,
     /// Spread each frame's decode units evenly over this many ticks from its arrival (the
     /// controller's Pace::Spread; the last tick is a reserve); 0: --units-per-tick every tick

@@ -284,10 +284,10 @@ fn command_line_writes_the_report_and_figures() {
         assert!(r["tick_us"][p].as_f64().unwrap() > 0.0, "tick_us.{p}");
     }
     assert_eq!(r["allocations_in_loop"].as_u64(), Some(0));
-    // The default pace: spread, at most 16 units a tick.
+    // The default pace: spread, at most 32 units a tick.
     assert_eq!(r["run"]["spread_ticks"].as_u64(), Some(80));
     assert!(
-        r["tick_units"]["max"].as_u64().unwrap() <= 16,
+        r["tick_units"]["max"].as_u64().unwrap() <= 32,
         "{}",
         r["tick_units"]
     );
@@ -306,7 +306,7 @@ fn bad_input_is_a_typed_error_not_a_panic() {
         (&["--grid", "4x4"], "expected NXxNYxNZ"),
         (&["--decode-bins", "0"], "unit.decode_bins = 0"),
         (&["--units-per-tick", "0"], "units_per_tick = 0"),
-        (&["--spread-min-units", "17"], "pace.min_units = 17"),
+        (&["--spread-min-units", "33"], "pace.min_units = 33"),
         (&["--grid", "300x8x8"], "invalid grid axis"),
         (&["--input", "features"], "needs a trained head"),
         (&["--seconds", "0"], "--seconds 0 must be in"),
