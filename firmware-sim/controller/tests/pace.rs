@@ -242,6 +242,29 @@ fn a_frame_the_count_underestimates_catches_up_at_the_cap() {
 }
 
 #[test]
+fn the_host_unit_sizes_decode_the_chunks_of_the_m7_ones() {
+    // 16,384 bins a slot: 4,096-logit decode units split the top-k pass too.
+    let spec = spec_of([32, 32, 16]);
+    let host = UnitSize {
+        decode_bins: 4096,
+        ..UnitSize::default()
+    };
+    let chunks = |unit| {
+        let cfg = config(spread(60, 1), 32, unit);
+        let r = run_on(spec_of([32, 32, 16]), cfg, &mut frames(&spec, 3), 100, 300);
+        let units: u32 = r.units.iter().sum();
+        (
+            r.accepted.into_iter().map(|(_, c)| c).collect::<Vec<_>>(),
+            units,
+        )
+    };
+    let ((m7, m7_units), (on_host, host_units)) = (chunks(UnitSize::default()), chunks(host));
+    assert!(m7.len() == 3 && m7.iter().all(Option::is_some), "{m7:?}");
+    assert_eq!(m7, on_host);
+    assert!(host_units < m7_units, "{host_units} {m7_units}");
+}
+
+#[test]
 fn a_small_frame_runs_the_fewest_units_a_tick_and_finishes_early() {
     // 36 units a frame: over the 39 ticks one a tick (done in the 36th), with `min_units` 6
     // in 6 ticks.
