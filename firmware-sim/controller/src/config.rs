@@ -52,16 +52,18 @@ pub enum Pace {
     /// A frame's units spread evenly over the `ticks` ticks from its arrival (the tick it is
     /// received in is the first), the last of them kept in reserve: each tick runs
     /// `ceil(remaining / (ticks left - 1))` units, at least `min_units` (a small frame is
-    /// decoded early, not stretched over the budget) and at most [`Config::units_per_tick`]. The remaining units are counted from the units the last
-    /// decoded frame of the same payload took (every frame of a head, decoder and unit size
-    /// takes the same number but for the top-k visits, which can take a few more units when
-    /// [`UnitSize::decode_bins`] is below `k` chunks of the top-k pass); without one (the first
-    /// frame), once that count is spent (the reserve tick's case when a frame takes more), or
-    /// once the `ticks` have passed, a tick runs the full [`Config::units_per_tick`]. With
-    /// `units_per_tick >= ceil(units / (ticks - 1))` a frame is decoded within its `ticks` (a
-    /// frame taking more than the count, within them while the surplus fits the reserve
-    /// tick; [`crate::Stats::late_decodes`] counts the others). `ticks` should leave room
-    /// before the next frame arrives: a frame arriving first supersedes the one in progress.
+    /// decoded early, not stretched over the budget) and at most [`Config::units_per_tick`].
+    ///
+    /// The remaining units are counted from the units the last decoded frame of the same
+    /// payload took: every frame of a head, decoder and unit size takes the same number but
+    /// for the top-k visits, which can take a few more units when [`UnitSize::decode_bins`] is
+    /// below `k` chunks of the top-k pass. Without a count (the first frame), once the count is
+    /// spent (the reserve tick's case when a frame takes more), or once the `ticks` have
+    /// passed, a tick runs the full [`Config::units_per_tick`]. With `units_per_tick >=
+    /// ceil(units / (ticks - 1))` a frame is decoded within its `ticks` (one taking more than
+    /// the count, while the surplus fits the reserve tick; [`crate::Stats::late_decodes`]
+    /// counts the others). `ticks` should leave room before the next frame arrives: a frame
+    /// arriving first supersedes the one in progress.
     Spread {
         /// Ticks from a frame's arrival within which its decode should finish.
         ticks: u32,

@@ -15,8 +15,7 @@
 //! spends at most [`crate::Config::units_per_tick`] units per tick (all of them, or with
 //! [`crate::Pace::Spread`] the frame's units spread over the ticks until it is due), so the
 //! tick's worst case is its own constant work plus that many of the costliest unit, whatever
-//! the grid. Every decoder but the
-//! full-grid soft-argmax selects, and only those are run here.
+//! the grid. Every decoder but the full-grid soft-argmax selects, and only those are run here.
 //!
 //! The confidence uses the decoder's exponential switched to the core's branch-free
 //! [`actionmap_core::math::exp_fast`] (within an ulp of the exact one; the gate compares it to
