@@ -42,6 +42,36 @@ impl Default for UnitSize {
     }
 }
 
+/// How the controller spreads a frame's decode units over ticks ([`Config::pace`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Pace {
+    /// [`Config::units_per_tick`] units every tick until the frame is decoded: the decode
+    /// ends as early as the budget allows, and every tick of it costs the full budget.
+    #[default]
+    Fixed,
+    /// A frame's units spread evenly over the `ticks` ticks from its arrival (the tick it is
+    /// received in is the first), the last of them kept in reserve: each tick runs
+    /// `ceil(remaining / (ticks left - 1))` units, at least `min_units` (a small frame is
+    /// decoded early, not stretched over the budget) and at most [`Config::units_per_tick`].
+    ///
+    /// The remaining units are counted from the units the last decoded frame of the same
+    /// payload took: every frame of a head, decoder and unit size takes the same number but
+    /// for the top-k visits, which can take a few more units when [`UnitSize::decode_bins`] is
+    /// below `k` chunks of the top-k pass. Without a count (the first frame), once the count is
+    /// spent (the reserve tick's case when a frame takes more), or once the `ticks` have
+    /// passed, a tick runs the full [`Config::units_per_tick`]. With `units_per_tick >=
+    /// ceil(units / (ticks - 1))` a frame is decoded within its `ticks` (one taking more than
+    /// the count, while the surplus fits the reserve tick; [`crate::Stats::late_decodes`]
+    /// counts the others). `ticks` should leave room before the next frame arrives: a frame
+    /// arriving first supersedes the one in progress.
+    Spread {
+        /// Ticks from a frame's arrival within which its decode should finish.
+        ticks: u32,
+        /// Fewest units a tick runs while the frame is pending (1 to `units_per_tick`).
+        min_units: u8,
+    },
+}
+
 /// Everything the controller is told.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Config {
@@ -59,10 +89,13 @@ pub struct Config {
     pub gate: Gate,
     /// Ticks a changed gripper request must persist before it is commanded.
     pub debounce_ticks: u32,
-    /// Decode units (bounded steps of the forward pass, decode or confidence) spent per tick
-    /// on a pending frame; the default 4 is at most about 200k instructions, 0.4 ms of a
-    /// 480 MHz Cortex-M7.
+    /// Most decode units (bounded steps of the forward pass, decode or confidence) spent per
+    /// tick on a pending frame: every tick's with [`Pace::Fixed`], the cap with
+    /// [`Pace::Spread`]; the default 4 is at most about 200k instructions, 0.4 ms of a 480 MHz
+    /// Cortex-M7.
     pub units_per_tick: u8,
+    /// How a frame's units are spread over ticks (default [`Pace::Fixed`]).
+    pub pace: Pace,
     /// How much one unit of each kind does.
     pub unit: UnitSize,
     /// Decoder for frames; `None` uses the head's own.
@@ -80,6 +113,7 @@ impl Default for Config {
             gate: Gate::default(),
             debounce_ticks: 30,
             units_per_tick: 4,
+            pace: Pace::Fixed,
             unit: UnitSize::default(),
             decoder: None,
         }
@@ -109,6 +143,20 @@ impl Config {
         ] {
             if v == 0 {
                 return Err(Error::Config { field, value: 0.0 });
+            }
+        }
+        if let Pace::Spread { ticks, min_units } = self.pace {
+            if ticks == 0 {
+                return Err(Error::Config {
+                    field: "pace.ticks",
+                    value: 0.0,
+                });
+            }
+            if min_units == 0 || min_units > self.units_per_tick {
+                return Err(Error::Config {
+                    field: "pace.min_units",
+                    value: f32::from(min_units),
+                });
             }
         }
         self.limits.validate()?;
