@@ -17,6 +17,7 @@ from safetensors.numpy import load_file
 
 import actionmap
 from actionmap._native import FitConfig
+from actionmap.features import FeaturesFile
 from actionmap.torch import train
 
 from conftest import ROOT, write_features
