@@ -4,24 +4,11 @@
 
 mod common;
 
+use common::tiny_config;
+
 use actionmap_host::synthetic::Synthetic;
 use actionmap_host::Dataset;
 use actionmap_trainer::{fit, FitConfig, TrainError};
-
-fn config(steps: usize) -> FitConfig {
-    FitConfig {
-        steps,
-        batch: 8,
-        hidden: 16,
-        blocks: 1,
-        trans_hidden: 8,
-        rot_hidden: 8,
-        trans_grid: [8, 8, 4],
-        eval_every: 2,
-        quiet: true,
-        ..FitConfig::default()
-    }
-}
 
 #[test]
 fn resuming_from_a_checkpoint_reproduces_the_uninterrupted_run() {
@@ -39,13 +26,13 @@ fn resuming_from_a_checkpoint_reproduces_the_uninterrupted_run() {
     .unwrap();
     let ds = Dataset::open(&data).unwrap();
 
-    let straight = fit(&ds, &config(6)).unwrap();
+    let straight = fit(&ds, &tiny_config(6)).unwrap();
 
     let ckpt = dir.path().join("head.amap.ckpt");
     let first = FitConfig {
         checkpoint: Some(ckpt.clone()),
         checkpoint_every: 3,
-        ..config(3)
+        ..tiny_config(3)
     };
     fit(&ds, &first).unwrap();
     assert!(ckpt.exists());
@@ -53,7 +40,7 @@ fn resuming_from_a_checkpoint_reproduces_the_uninterrupted_run() {
         checkpoint: Some(ckpt.clone()),
         checkpoint_every: 3,
         resume: true,
-        ..config(6)
+        ..tiny_config(6)
     };
     let resumed = fit(&ds, &second).unwrap();
 
@@ -83,7 +70,7 @@ fn a_checkpoint_of_another_head_is_refused_with_a_message() {
         &FitConfig {
             checkpoint: Some(ckpt.clone()),
             checkpoint_every: 1,
-            ..config(2)
+            ..tiny_config(2)
         },
     )
     .unwrap();
@@ -91,7 +78,7 @@ fn a_checkpoint_of_another_head_is_refused_with_a_message() {
         hidden: 24,
         checkpoint: Some(ckpt.clone()),
         resume: true,
-        ..config(4)
+        ..tiny_config(4)
     };
     let err = fit(&ds, &other).map(|_| ()).unwrap_err();
     assert!(matches!(err, TrainError::Config(_)));
@@ -107,7 +94,7 @@ fn a_checkpoint_of_another_head_is_refused_with_a_message() {
         &FitConfig {
             checkpoint: Some(ckpt),
             resume: true,
-            ..config(4)
+            ..tiny_config(4)
         },
     )
     .map(|_| ())

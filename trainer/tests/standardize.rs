@@ -12,20 +12,12 @@ use actionmap_host::Dataset;
 use actionmap_trainer::spec::feature_stats;
 use actionmap_trainer::split::split;
 use actionmap_trainer::{fit, FitConfig};
-use common::{f32s, i64s, write};
+use common::{f32s, i64s, tiny_config, write};
 
 fn config(steps: usize, standardize: bool) -> FitConfig {
     FitConfig {
-        steps,
-        batch: 8,
-        hidden: 16,
-        blocks: 1,
-        trans_hidden: 8,
-        trans_grid: [8, 8, 4],
-        eval_every: 2,
-        quiet: true,
         standardize,
-        ..FitConfig::default()
+        ..tiny_config(steps)
     }
 }
 

@@ -1,9 +1,11 @@
-//! Helpers shared by the trainer's integration tests: safetensors files to write.
+//! Helpers shared by the trainer's integration tests: safetensors files to write, a tiny head's
+//! configuration.
 #![allow(dead_code)]
 
 use std::collections::HashMap;
 use std::path::Path;
 
+use actionmap_trainer::FitConfig;
 use safetensors::tensor::{Dtype, TensorView};
 
 /// One tensor to write: name, dtype, shape, little-endian bytes.
@@ -116,5 +118,21 @@ pub fn test_builder(
             b.rot_grid(Grid3::cube(axis, [rot; 3]).unwrap())
         }
         None => b,
+    }
+}
+
+/// A tiny head's configuration for `steps` steps, validating every 2, no progress bar.
+pub fn tiny_config(steps: usize) -> FitConfig {
+    FitConfig {
+        steps,
+        batch: 8,
+        hidden: 16,
+        blocks: 1,
+        trans_hidden: 8,
+        rot_hidden: 8,
+        trans_grid: [8, 8, 4],
+        eval_every: 2,
+        quiet: true,
+        ..FitConfig::default()
     }
 }
