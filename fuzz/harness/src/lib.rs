@@ -10,7 +10,7 @@
 
 use actionmap_core::coherence::{choose, product_of_experts, MAX_SLOTS};
 use actionmap_core::error::{Error, What};
-use actionmap_core::format::{self, File, MAGIC, PREAMBLE, VERSION};
+use actionmap_core::format::{self, File, MAGIC, PREAMBLE, VERSION, VERSION_1};
 use actionmap_core::layout::MAX_DIM;
 use actionmap_core::math::Exp;
 use actionmap_core::spec::{Action, HeadKind};
@@ -69,21 +69,28 @@ type SmallTopK = TopK<16, 4>;
 /// aligned copy, then again with its checksum replaced by the computed one, so that mutations
 /// reach the header and shape checks behind the CRC. Any other input is
 /// `[header_len: u16 LE][postcard header][payload]` and is framed into a file with a correct
-/// preamble, sizes and checksum, so the fuzzer works on the header and payload directly.
+/// preamble, sizes and checksum, once as each format version (a version-1 header is a
+/// version-2 one without its last field), so the fuzzer works on the header and payload directly.
 pub fn parse_weights(data: &[u8]) {
     // As given: the fuzzer's buffer may or may not be 4-byte aligned.
     let _ = format::parse(data);
-    let mut buf = if data.starts_with(&MAGIC[..4]) {
-        AlignedBytes::copy_from(data)
-    } else {
-        let n = data.len().min(2);
-        let mut len = [0u8; 2];
-        len[..n].copy_from_slice(&data[..n]);
-        let rest = &data[n..];
-        let header_len = usize::from(u16::from_le_bytes(len)).min(rest.len());
-        let (header, payload) = rest.split_at(header_len);
-        frame(header, &payload[..payload.len() / 4 * 4])
-    };
+    if data.starts_with(&MAGIC[..4]) {
+        return parse_resealed(AlignedBytes::copy_from(data));
+    }
+    let n = data.len().min(2);
+    let mut len = [0u8; 2];
+    len[..n].copy_from_slice(&data[..n]);
+    let rest = &data[n..];
+    let header_len = usize::from(u16::from_le_bytes(len)).min(rest.len());
+    let (header, payload) = rest.split_at(header_len);
+    for version in [VERSION, VERSION_1] {
+        parse_resealed(frame(header, &payload[..payload.len() / 4 * 4], version));
+    }
+}
+
+/// Parses `buf`, and again with its checksum replaced by the computed one; what parses is
+/// exercised.
+fn parse_resealed(mut buf: AlignedBytes) {
     match format::parse(buf.as_bytes()) {
         Ok(file) => return exercise(buf.as_bytes(), &file),
         Err(Error::Checksum { computed, .. }) => {
@@ -98,13 +105,13 @@ pub fn parse_weights(data: &[u8]) {
     }
 }
 
-/// A weights file around `header` and `payload` with the checksum field left at 0.
-fn frame(header: &[u8], payload: &[u8]) -> AlignedBytes {
+/// A `version` weights file around `header` and `payload` with the checksum field left at 0.
+fn frame(header: &[u8], payload: &[u8], version: u16) -> AlignedBytes {
     let offset = (PREAMBLE + header.len()).div_ceil(format::PAYLOAD_ALIGN) * format::PAYLOAD_ALIGN;
     let mut buf = AlignedBytes::zeroed(offset + payload.len());
     let b = buf.as_mut_bytes();
     b[..8].copy_from_slice(&MAGIC);
-    b[8..10].copy_from_slice(&VERSION.to_le_bytes());
+    b[8..10].copy_from_slice(&version.to_le_bytes());
     b[12..16].copy_from_slice(&(header.len() as u32).to_le_bytes());
     b[16..24].copy_from_slice(&((payload.len() / 4) as u64).to_le_bytes());
     b[PREAMBLE..PREAMBLE + header.len()].copy_from_slice(header);

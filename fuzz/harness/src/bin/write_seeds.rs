@@ -61,8 +61,16 @@ fn weights_seeds() -> Result<Vec<Vec<u8>>> {
         .into_builder()
         .kind(HeadKind::Regression)
         .build()?;
+    // A head that standardizes its input: a version-2 file.
+    let standardized = spec_7d()?.into_builder().input_norm(true).build()?;
     let mut seeds = Vec::new();
-    for spec in [HeadSpec::example()?, spec_7d()?, minimal, regression] {
+    for spec in [
+        HeadSpec::example()?,
+        spec_7d()?,
+        minimal,
+        regression,
+        standardized,
+    ] {
         let p = params(spec.param_count()?);
         let mut file = vec![0u8; format::encoded_len(&spec)?];
         format::encode_into(&spec, &p, &mut file)?;
