@@ -218,6 +218,22 @@ fn round_trip_heatmap_without_gripper_and_two_gripper_bins() {
 }
 
 #[test]
+fn round_trip_standardizing_heads() {
+    // `input_norm.weight` / `.bias` go out and come back under their names, both head kinds.
+    for (kind, input) in [
+        (HeadKind::Heatmap, InputMode::PerObservation),
+        (HeadKind::Regression, InputMode::PerSlot),
+    ] {
+        let s = spec(kind, ActionLayout::XYZ_RPY_G, input)
+            .into_builder()
+            .input_norm(true)
+            .build()
+            .unwrap();
+        round_trip(s);
+    }
+}
+
+#[test]
 fn round_trip_regression() {
     round_trip(spec(
         HeadKind::Regression,
