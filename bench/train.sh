@@ -7,9 +7,10 @@
 # against PyTorch at the published shape (input 512, trunk 1024, branches 1024 / 512, 48x48x24 +
 # 24^3, batch 64 x 8, 68 M parameters): `trainer`'s step (the throughput example, no GEMM probe)
 # and the package's PyTorch module (python/bench/train_torch.py, f32 and bf16 autocast, 2
-# threads, fused AdamW) alternate, one process each per round, ROUNDS rounds; the table gives
-# the medians over rounds of each round's median step, the peak RSS, and the ratios. The same
-# again while another process keeps one core busy (a spinning python3).
+# threads, fused AdamW; bf16 only on a CPU with bf16 instructions) alternate, one process each
+# per round, ROUNDS rounds; the table gives the medians over rounds of each round's median step,
+# the peak RSS, and the ratios. The same again while another process keeps one core busy (a
+# spinning python3).
 # Usage: bash bench/train.sh [steps]      ROUNDS=N (default 5)   TORCH=0 skips PyTorch
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -43,6 +44,13 @@ side() {
         2) "$py" python/bench/train_torch.py --dtype bf16 --steps "$steps" ;;
     esac
 }
+# PyTorch emulates bf16 autocast on a CPU without bf16 instructions (minutes a step): that side
+# is skipped there, and the report leaves its rows out.
+sides=(0 1 2)
+if ! grep -qwE 'avx512_bf16|amx_bf16' /proc/cpuinfo; then
+    sides=(0 1)
+    echo "no avx512_bf16 / amx_bf16 on this CPU: the PyTorch bf16 autocast side is skipped" >&2
+fi
 for load in quiet loaded; do
     if [[ $load == loaded ]]; then
         python3 -c 'while True: pass' &
@@ -50,7 +58,9 @@ for load in quiet loaded; do
     fi
     # The order rotates by round, so that no side always runs first.
     for ((r = 0; r < rounds; r++)); do
-        for i in 0 1 2; do side $(((r + i) % 3)) | sed "s/^/$load\t/" >>"$raw"; done
+        for ((i = 0; i < ${#sides[@]}; i++)); do
+            side "${sides[$(((r + i) % ${#sides[@]}))]}" | sed "s/^/$load\t/" >>"$raw"
+        done
     done
     if [[ -n $spin ]]; then kill "$spin"; spin=; fi
 done
