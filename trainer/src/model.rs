@@ -187,11 +187,15 @@ impl Model {
         &self.tensors
     }
 
-    fn find(&self, param: Param, kind: Kind) -> &TensorEntry {
+    /// The table entry of a tensor, if the head has it.
+    fn entry(&self, param: Param, kind: Kind) -> Option<&TensorEntry> {
         self.tensors
             .iter()
             .find(|t| t.param == param && t.kind == kind)
-            .expect("tensor of a validated spec")
+    }
+
+    fn find(&self, param: Param, kind: Kind) -> &TensorEntry {
+        self.entry(param, kind).expect("tensor of a validated spec")
     }
 
     fn p(&self, param: Param, kind: Kind) -> &[f32] {
@@ -203,11 +207,7 @@ impl Model {
     /// without `input_norm` has none to set.
     pub fn set_input_norm(&mut self, scale: &[f32], shift: &[f32]) {
         for (kind, src) in [(Kind::Weight, scale), (Kind::Bias, shift)] {
-            if let Some(t) = self
-                .tensors
-                .iter()
-                .find(|t| t.param == Param::InputNorm && t.kind == kind)
-            {
+            if let Some(&t) = self.entry(Param::InputNorm, kind) {
                 self.params[t.offset..t.offset + t.len()].copy_from_slice(src);
             }
         }
@@ -215,9 +215,7 @@ impl Model {
 
     /// The parameters of a tensor the head may lack (empty then).
     fn p_opt(&self, param: Param, kind: Kind) -> &[f32] {
-        self.tensors
-            .iter()
-            .find(|t| t.param == param && t.kind == kind)
+        self.entry(param, kind)
             .map_or(&[], |t| &self.params[t.offset..t.offset + t.len()])
     }
 

@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::tiny_config;
+use common::{tiny_config, SMALL_REACH};
 
 use actionmap_host::synthetic::Synthetic;
 use actionmap_host::Dataset;
@@ -14,16 +14,7 @@ use actionmap_trainer::{fit, FitConfig, TrainError};
 fn resuming_from_a_checkpoint_reproduces_the_uninterrupted_run() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("reach.safetensors");
-    Synthetic {
-        episodes: 8,
-        steps: 6,
-        chunk: 4,
-        width: 8,
-        tasks: 2,
-        seed: 3,
-    }
-    .write(&data)
-    .unwrap();
+    SMALL_REACH.write(&data).unwrap();
     let ds = Dataset::open(&data).unwrap();
 
     let straight = fit(&ds, &tiny_config(6)).unwrap();

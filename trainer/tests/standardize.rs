@@ -7,12 +7,11 @@ mod common;
 
 use actionmap_core::spec::{Kind, Param};
 use actionmap_core::Head;
-use actionmap_host::synthetic::Synthetic;
 use actionmap_host::Dataset;
 use actionmap_trainer::spec::feature_stats;
 use actionmap_trainer::split::split;
 use actionmap_trainer::{fit, FitConfig};
-use common::{f32s, i64s, tiny_config, write};
+use common::{f32s, i64s, tiny_config, write, SMALL_REACH};
 
 fn config(steps: usize, standardize: bool) -> FitConfig {
     FitConfig {
@@ -21,21 +20,12 @@ fn config(steps: usize, standardize: bool) -> FitConfig {
     }
 }
 
-const SET: Synthetic = Synthetic {
-    episodes: 8,
-    steps: 6,
-    chunk: 4,
-    width: 8,
-    tasks: 2,
-    seed: 3,
-};
-
 #[test]
 fn a_standardizing_fit_on_raw_features_is_the_plain_fit_on_standardized_ones() {
     let dir = tempfile::tempdir().unwrap();
-    let a = SET.generate();
+    let a = SMALL_REACH.generate();
     // Raw features far from unit scale: offsets and scales per dimension, one constant column.
-    let h = SET.width;
+    let h = SMALL_REACH.width;
     let raw: Vec<f32> = a
         .features
         .iter()
@@ -49,7 +39,7 @@ fn a_standardizing_fit_on_raw_features_is_the_plain_fit_on_standardized_ones() {
         let path = dir.path().join(name);
         let t = [
             f32s("features", &[a.n, h], features),
-            f32s("actions", &[a.n, SET.chunk, 4], &a.actions),
+            f32s("actions", &[a.n, SMALL_REACH.chunk, 4], &a.actions),
             i64s("task", &a.task),
             i64s("episode", &a.episode),
         ];
@@ -119,7 +109,7 @@ fn a_standardizing_fit_on_raw_features_is_the_plain_fit_on_standardized_ones() {
 fn a_standardizing_fit_resumes_bit_exactly() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("reach.safetensors");
-    SET.write(&data).unwrap();
+    SMALL_REACH.write(&data).unwrap();
     let ds = Dataset::open(&data).unwrap();
     let straight = fit(&ds, &config(6, true)).unwrap();
     let ckpt = dir.path().join("head.amap.ckpt");

@@ -5,6 +5,7 @@
 use std::collections::HashMap;
 use std::path::Path;
 
+use actionmap_host::synthetic::Synthetic;
 use actionmap_trainer::FitConfig;
 use safetensors::tensor::{Dtype, TensorView};
 
@@ -136,3 +137,13 @@ pub fn tiny_config(steps: usize) -> FitConfig {
         ..FitConfig::default()
     }
 }
+
+/// A small synthetic reaching set: 8 episodes of 6 steps, chunks of 4, 8 features, 2 tasks.
+pub const SMALL_REACH: Synthetic = Synthetic {
+    episodes: 8,
+    steps: 6,
+    chunk: 4,
+    width: 8,
+    tasks: 2,
+    seed: 3,
+};
