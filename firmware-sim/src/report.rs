@@ -40,17 +40,17 @@ pub struct Bucket {
     pub count: u64,
 }
 
+/// The `q` quantile of sorted samples by nearest rank (`None` without samples).
+fn nearest_rank<T: Copy>(sorted: &[T], q: f64) -> Option<T> {
+    let i = ((q * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len().max(1)) - 1;
+    sorted.get(i).copied()
+}
+
 /// Percentiles of nanosecond samples, in microseconds (nearest rank).
 pub fn percentiles(ns: &[u32]) -> Percentiles {
     let mut v: Vec<u32> = ns.to_vec();
     v.sort_unstable();
-    let at = |q: f64| {
-        if v.is_empty() {
-            return 0.0;
-        }
-        let i = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1;
-        f64::from(v[i]) / 1e3
-    };
+    let at = |q: f64| nearest_rank(&v, q).map_or(0.0, |x| f64::from(x) / 1e3);
     let mean = if v.is_empty() {
         0.0
     } else {
@@ -106,10 +106,7 @@ pub struct Units {
 pub fn units(per_tick: &[u8]) -> Units {
     let mut v: Vec<u32> = per_tick.iter().map(|&u| u32::from(u)).collect();
     v.sort_unstable();
-    let at = |q: f64| {
-        let i = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len().max(1)) - 1;
-        v.get(i).copied().unwrap_or(0)
-    };
+    let at = |q: f64| nearest_rank(&v, q).unwrap_or(0);
     let mut ticks_with = BTreeMap::new();
     for &u in &v {
         *ticks_with.entry(u).or_insert(0) += 1;
