@@ -7,15 +7,19 @@ not improved for P validations, keep the best weights), the runs at `curve_fract
 writing `--save-at` snapshots; evaluate closed loop through `trainer serve` (`evaluate.py`)
 the kept heads, the snapshots (learning curves), the 1-NN lookup over each (fraction, seed)'s
 training episodes, and the expert and trivial policies; write `WORK/REGIME/results.json`, then
-the report of all regimes (`report.py`). At most `--workers` jobs run at once (trainings get
-`--threads 1` each). A job whose record exists with the same configuration (trainer binary
-included) is not redone (`--fresh` discards them), so an interrupted run resumes job by job.
-The trainer binary is copied into each work folder first.
+the report of all regimes (`report.py`). The full run's report (RESULTS.md, the default
+`--out`) keeps each regime's results in `results/REGIME.json.gz` and reports a regime not run
+this time from that file, so `--regimes state` on one day and `--regimes onehot` on another
+give one report. At most `--workers` jobs run at once (trainings get `--threads 1` each). A
+job whose record exists with the same configuration (trainer binary included) is not redone
+(`--fresh` discards them), so an interrupted run resumes job by job. The trainer binary is
+copied into each work folder first.
 """
 
 from __future__ import annotations
 
 import argparse
+import gzip
 import hashlib
 import json
 import os
@@ -34,6 +38,14 @@ import report
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent.parent
+# Each regime's results.json of the report of record (RESULTS.md), gzipped (per-episode
+# diagnostics make it megabytes), one file per regime.
+RECORDS = HERE / "results"
+
+
+def record(regime: str) -> Path:
+    """The kept results of `regime`."""
+    return RECORDS / f"{regime}.json.gz"
 
 
 @dataclass
@@ -417,17 +429,29 @@ def main() -> None:
     out = a.out or (work if a.quick else HERE)
     if a.fresh and work.exists():
         shutil.rmtree(work)
-    results = []
+    results: dict[str, dict[str, Any]] = {}
     for r in regimes:
         cfg = replace(base, one_hot=REGIMES[r])
         res = Experiment(cfg, work / r, a.trainer, a.workers).run()
+        res["finished"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
         (work / r / "results.json").write_text(json.dumps(res, indent=1))
         print(f"regime {r}: {res['total_seconds'] / 60:.1f} min", flush=True)
-        results.append(res)
-    report.write(results, out)
+        results[r] = res
+    if out == HERE:
+        # The report of record: each regime's results are kept beside it, so a run done in
+        # parts (one regime now, the other on another day or machine) reports both.
+        RECORDS.mkdir(exist_ok=True)
+        for r, res in results.items():
+            record(r).write_bytes(gzip.compress(json.dumps(res).encode(), 9, mtime=0))
+        for r in REGIMES:
+            if r not in results and record(r).is_file():
+                results[r] = json.loads(gzip.decompress(record(r).read_bytes()))
+                print(f"regime {r}: from {record(r)} "
+                      f"({results[r].get('finished', 'an earlier run')})", flush=True)
+    report.write([results[r] for r in REGIMES if r in results], out)
     print(f"wrote {out / 'RESULTS.md'} and charts", flush=True)
     if a.quick:
-        for res in results:
+        for res in results.values():
             check_quick(res)
         print("quick mode: all checks passed")
 

@@ -339,9 +339,13 @@ def regime_section(res: dict[str, Any]) -> list[str]:
           f"**{whole / 60:.1f} min** (collection + jobs / {workers})",
           f"- the last invocation: {res['total_seconds'] / 60:.1f} min of wall time "
           "(jobs an earlier invocation finished are reused, not rerun)"]
+    L += [f"- run on {res['machine']['cores']} cores ({res['machine']['cpu']}), finished "
+          f"{res.get('finished', 'before runs were dated')}; trainer sha256 "
+          f"{res['trainer_sha256'][:12]}"]
     L += [f"- load average at the end {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} on "
-          f"{res['machine']['cores']} cores (above 2: the machine was shared, and every job's "
-          "time above includes the wait)", ""]
+          f"{res['machine']['cores']} cores (the run's own jobs included: an evaluation is a "
+          "server, a client and MuJoCo; other work beside the run would add to it and "
+          "to every job's time)", ""]
     return L
 
 

@@ -4,6 +4,8 @@
 #
 #   bash bench/metaworld/run.sh            # full run, both regimes (budget: 150 min each on
 #                                          # 2 cores), writes bench/metaworld/RESULTS.md and *.png
+#                                          # and each regime's results/REGIME.json.gz (--regimes X
+#                                          # reruns one, the report keeps the other's record)
 #   bash bench/metaworld/run.sh --quick    # CI smoke (3 tasks, few demos/steps/episodes, both
 #                                          # regimes); outputs in target/metaworld/quick/, exit != 0
 #                                          # on failure
