@@ -35,7 +35,8 @@ pub struct Confidence {
     /// full-grid soft-argmax the 3x3x3 neighbourhood of the argmax, for the mode-seeking and
     /// chain decoders the strongest mode's bins (a chain may choose another mode).
     pub peak_mass: f32,
-    /// Entropy of the softmax over the whole grid divided by `ln(bins)`: 0 is one-hot, 1 uniform.
+    /// Entropy of the softmax over the whole grid divided by `ln(bins)`: 0 is one-hot, 1 uniform
+    /// (NaN from a pass made [`ConfidencePass::peak_mass_only`], which does not sum it).
     pub entropy: f32,
 }
 
@@ -53,6 +54,8 @@ pub struct ConfidencePass {
     acc_z: Lanes,
     /// Bins summed so far.
     done: usize,
+    /// Whether `acc_z` is summed.
+    entropy: bool,
 }
 
 impl Decoder {
@@ -110,6 +113,17 @@ impl ConfidencePass {
             acc: Lanes::default(),
             acc_z: Lanes::default(),
             done: 0,
+            entropy: true,
+        }
+    }
+
+    /// The same pass without the entropy's sum, for a controller's gate, which reads only the
+    /// peak mass: that is the same to the bit, [`Confidence::entropy`] is NaN, and each bin
+    /// costs a few operations less. Call it before [`ConfidencePass::advance`].
+    pub fn peak_mass_only(self) -> ConfidencePass {
+        ConfidencePass {
+            entropy: false,
+            ..self
         }
     }
 
@@ -129,9 +143,11 @@ impl ConfidencePass {
             .min(z.len());
         let part = z.get(start..end).unwrap_or_default();
         let (acc, acc_z) = (&mut self.acc, &mut self.acc_z);
-        match self.exp {
-            Exp::Exact => kernels::exp_sums(part, m, libm::expf, acc, acc_z),
-            Exp::Fast => kernels.exp_fast_sums(part, m, acc, acc_z),
+        match (self.exp, self.entropy) {
+            (Exp::Exact, true) => kernels::exp_sums(part, m, libm::expf, acc, acc_z),
+            (Exp::Exact, false) => kernels::exp_sum(part, m, libm::expf, acc),
+            (Exp::Fast, true) => kernels.exp_fast_sums(part, m, acc, acc_z),
+            (Exp::Fast, false) => kernels.exp_fast_sum(part, m, acc),
         }
         self.done = end;
         self.is_done(z)
@@ -218,13 +234,16 @@ impl ConfidencePass {
     /// Entropy from the sums (H = lse - E_p[z]; with zs = z - m: H = ln(acc) - acc_z / acc),
     /// beside `peak_mass`.
     fn confidence(&self, z: &[f32], ln_acc: f32, peak_mass: f32) -> Confidence {
-        let entropy = if z.len() > 1 {
+        let entropy = if !self.entropy {
+            f32::NAN
+        } else if z.len() > 1 {
             (ln_acc - self.acc_z.total() / self.acc.total()) / libm::logf(z.len() as f32)
         } else {
             0.0
         };
         Confidence {
             peak_mass: peak_mass.min(1.0),
+            // A NaN (not summed) stays NaN.
             entropy: entropy.clamp(0.0, 1.0),
         }
     }

@@ -33,9 +33,13 @@ pub trait Kernels {
     /// skipped by the maxima (the verdict reports them); `chunk` is a multiple of 16.
     fn chunk_maxima(&self, z: &[f32], chunk: usize, maxima: &mut [f32]) -> bool;
 
-    /// For every `x` of `z`, in blocks of [`BLOCK`]: adds `e = math::exp_fast(x - m)` to `acc`
-    /// and `e * (x - m)` (0 where `e` is 0) to `acc_z`, element `i` of a block to lane `i % 8`.
+    /// For every `x` of `z`: adds `e = math::exp_fast(x - m)` to `acc` and `e * (x - m)` (0
+    /// where `e` is 0) to `acc_z`, element `i` to lane `i % 8`, in order.
     fn exp_fast_sums(&self, z: &[f32], m: f32, acc: &mut Lanes, acc_z: &mut Lanes);
+
+    /// [`Kernels::exp_fast_sums`]'s `acc` alone (the peak mass's normalizer, without the
+    /// entropy's sum): the same lanes, to the bit.
+    fn exp_fast_sum(&self, z: &[f32], m: f32, acc: &mut Lanes);
 }
 
 /// The core's own kernels: portable Rust, the reference for every other implementation.
@@ -56,6 +60,10 @@ impl Kernels for Portable {
     fn exp_fast_sums(&self, z: &[f32], m: f32, acc: &mut Lanes, acc_z: &mut Lanes) {
         exp_sums(z, m, math::exp_fast, acc, acc_z);
     }
+
+    fn exp_fast_sum(&self, z: &[f32], m: f32, acc: &mut Lanes) {
+        exp_sum(z, m, math::exp_fast, acc);
+    }
 }
 
 /// [`Kernels::exp_fast_sums`] with any exponential `exp`. Always inlined, so that a host
@@ -65,16 +73,48 @@ impl Kernels for Portable {
 pub fn exp_sums(z: &[f32], m: f32, exp: impl Fn(f32) -> f32, acc: &mut Lanes, acc_z: &mut Lanes) {
     let mut buf = [0.0f32; BLOCK];
     for c in z.chunks(BLOCK) {
-        let e = buf.get_mut(..c.len()).unwrap_or_default();
-        for (e, &x) in e.iter_mut().zip(c) {
-            *e = exp(x - m);
-        }
+        let e = exponentials(c, m, &exp, &mut buf);
         acc.add(e);
-        // A weight that underflowed adds nothing; skipping it keeps out 0 * -inf, the NaN
-        // of logits more than f32::MAX apart.
         for (e, &x) in e.iter_mut().zip(c) {
-            *e = if *e > 0.0 { *e * (x - m) } else { 0.0 };
+            *e = weighted(*e, x - m);
         }
         acc_z.add(e);
+    }
+}
+
+/// [`exp_sums`]'s `acc` alone, the same lanes to the bit: [`Kernels::exp_fast_sum`] with any
+/// exponential `exp`, always inlined for the same reason.
+#[inline(always)]
+pub fn exp_sum(z: &[f32], m: f32, exp: impl Fn(f32) -> f32, acc: &mut Lanes) {
+    let mut buf = [0.0f32; BLOCK];
+    for c in z.chunks(BLOCK) {
+        acc.add(exponentials(c, m, &exp, &mut buf));
+    }
+}
+
+/// `e^(x - m)` of a block `c` into the front of `buf`: formed in one loop and summed in the
+/// next, so that both vectorize (the lanes of one running sum wait on each other).
+#[inline(always)]
+fn exponentials<'b>(
+    c: &[f32],
+    m: f32,
+    exp: impl Fn(f32) -> f32,
+    buf: &'b mut [f32; BLOCK],
+) -> &'b mut [f32] {
+    let e = buf.get_mut(..c.len()).unwrap_or_default();
+    for (e, &x) in e.iter_mut().zip(c) {
+        *e = exp(x - m);
+    }
+    e
+}
+
+/// `e * d`, or 0 where the weight `e` underflowed: that keeps out `0 * -inf`, the NaN of
+/// logits more than `f32::MAX` apart.
+#[inline(always)]
+fn weighted(e: f32, d: f32) -> f32 {
+    if e > 0.0 {
+        e * d
+    } else {
+        0.0
     }
 }

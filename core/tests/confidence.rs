@@ -172,6 +172,19 @@ fn confidence_after_the_selection_equals_the_one_shot_confidence() {
                 None => pass.finish_selected(&z, top.selected()),
             };
             assert_eq!(got, whole, "{spec} step {step}");
+            // A controller's pass sums the peak mass's normalizer alone: the same peak mass
+            // to the bit, and no entropy.
+            let mut peak = d
+                .confidence_after(&grid, &z, top.selected())
+                .unwrap()
+                .peak_mass_only();
+            while !peak.advance(&z, step) {}
+            let got = match d.mode_params() {
+                Some(m) => peak.finish_modes(&z, &m.cluster(&grid, top.selected_mut())),
+                None => peak.finish_selected(&z, top.selected()),
+            };
+            assert_eq!(got.peak_mass.to_bits(), whole.peak_mass.to_bits(), "{spec}");
+            assert!(got.entropy.is_nan(), "{spec}: {got:?}");
         }
     }
     assert!(!"softargmax:0.3".parse::<Decoder>().unwrap().selects());

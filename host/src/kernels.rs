@@ -102,13 +102,29 @@ impl Kernels for Dispatch {
             _ => Portable.exp_fast_sums(z, m, acc, acc_z),
         }
     }
+
+    fn exp_fast_sum(&self, z: &[f32], m: f32, acc: &mut Lanes) {
+        match self {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as in `chunk_maxima`.
+            Dispatch::Avx512 if std::arch::is_x86_feature_detected!("avx512f") => unsafe {
+                x86::exp_fast_sum_avx512(z, m, acc)
+            },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as in `chunk_maxima`.
+            Dispatch::Avx2 if std::arch::is_x86_feature_detected!("avx2") => unsafe {
+                x86::exp_fast_sum_avx2(z, m, acc)
+            },
+            _ => Portable.exp_fast_sum(z, m, acc),
+        }
+    }
 }
 
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use std::arch::x86_64::*;
 
-    use actionmap_core::kernels::exp_sums;
+    use actionmap_core::kernels::{exp_sum, exp_sums};
     use actionmap_core::math::{exp_fast, Lanes};
 
     /// The maximum of a tail too short for a vector (NaNs skipped, as the vectors do), and
@@ -220,5 +236,17 @@ mod x86 {
     #[target_feature(enable = "avx2")]
     pub(super) fn exp_fast_sums_avx2(z: &[f32], m: f32, acc: &mut Lanes, acc_z: &mut Lanes) {
         exp_sums(z, m, exp_fast, acc, acc_z);
+    }
+
+    /// The core's sum of fast exponentials, compiled for AVX-512.
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn exp_fast_sum_avx512(z: &[f32], m: f32, acc: &mut Lanes) {
+        exp_sum(z, m, exp_fast, acc);
+    }
+
+    /// The core's sum of fast exponentials, compiled for AVX2.
+    #[target_feature(enable = "avx2")]
+    pub(super) fn exp_fast_sum_avx2(z: &[f32], m: f32, acc: &mut Lanes) {
+        exp_sum(z, m, exp_fast, acc);
     }
 }

@@ -1,7 +1,7 @@
 #![allow(clippy::unwrap_used, clippy::indexing_slicing)]
 //! Every kernel set this CPU runs (AVX-512, AVX2) against the core's portable kernels: the same
-//! chunk maxima and finiteness verdict, bit-identical sums, and so bit-identical decodes and
-//! confidences at the LIBERO grid in every ordering.
+//! chunk maxima and finiteness verdict, bit-identical sums (both, and the normalizer alone), and
+//! so bit-identical decodes and confidences at the LIBERO grid in every ordering.
 
 use actionmap_core::kernels::{Kernels, Portable};
 use actionmap_core::math::{Exp, Lanes};
@@ -69,8 +69,8 @@ fn exp_sums_are_bit_identical_to_the_portable_kernel() {
             .filter(|z| z.iter().all(|x| x.abs() < 1e30))
         {
             let m = z.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
-            // Also far-off maxima: exponentials that underflow, the clamp's ends.
-            for m in [m, m + 80.0, m + 87.4, m + 200.0] {
+            // Also far-off maxima: exponentials that underflow or overflow, the clamp's ends.
+            for m in [m, m + 80.0, m + 87.4, m + 200.0, m - 100.0] {
                 let (mut a, mut az) = (Lanes([0.5; 8]), Lanes::default());
                 let (mut b, mut bz) = (Lanes([0.5; 8]), Lanes::default());
                 k.exp_fast_sums(&z, m, &mut a, &mut az);
@@ -78,6 +78,10 @@ fn exp_sums_are_bit_identical_to_the_portable_kernel() {
                 let bits = |l: &Lanes| l.0.map(f32::to_bits);
                 assert_eq!(bits(&a), bits(&b), "{k:?} n {} m {m}", z.len());
                 assert_eq!(bits(&az), bits(&bz), "{k:?} n {} m {m}", z.len());
+                let (mut c, mut d) = (Lanes([0.5; 8]), Lanes([0.5; 8]));
+                k.exp_fast_sum(&z, m, &mut c);
+                Portable.exp_fast_sum(&z, m, &mut d);
+                assert_eq!(bits(&c), bits(&d), "{k:?} n {} m {m}", z.len());
             }
         }
     }

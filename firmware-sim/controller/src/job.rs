@@ -19,7 +19,9 @@
 //!
 //! The confidence uses the decoder's exponential switched to the core's branch-free
 //! [`actionmap_core::math::exp_fast`] (within an ulp of the exact one; the gate compares it to
-//! a threshold), which makes the full-grid pass behind it about 3x cheaper.
+//! a threshold), which makes the full-grid pass behind it about 3x cheaper, and sums the peak
+//! mass's normalizer alone ([`ConfidencePass::peak_mass_only`]: the gate never reads the
+//! entropy).
 
 use actionmap_core::error::What;
 use actionmap_core::kernels::Kernels;
@@ -298,7 +300,8 @@ impl<'f> Job<'f> {
             let c = ctx
                 .confidence
                 .confidence_after(grid, z, ctx.topk.selected());
-            self.stage = Stage::Confidence(branch, c.map_err(fail)?);
+            // The gate reads the peak mass only.
+            self.stage = Stage::Confidence(branch, c.map_err(fail)?.peak_mass_only());
             return Ok(None);
         };
         // A step of the branch's confidence; its last reads the peak mass.
