@@ -90,11 +90,7 @@ fn default_features() -> Result<PathBuf, TrainError> {
 fn run(cli: Cli) -> Result<(), CliError> {
     match cli.cmd {
         Cmd::Fit(a) => {
-            if let Some(n) = a.threads {
-                rayon::ThreadPoolBuilder::new()
-                    .num_threads(n)
-                    .build_global()?;
-            }
+            actionmap_trainer::threads::init(a.threads)?;
             let path = match &a.features {
                 Some(p) => p.clone(),
                 None => {

@@ -50,6 +50,11 @@ fn peak_rss_mb() -> f64 {
 }
 
 fn main() {
+    // The pool `trainer fit` trains in (`RAYON_NUM_THREADS` sets its size).
+    if let Err(e) = actionmap_trainer::threads::init(None) {
+        eprintln!("thread pool: {e}");
+        std::process::exit(1);
+    }
     let args: Vec<String> = std::env::args().collect();
     let which = args.get(1).map_or("cpu", String::as_str);
     let steps: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(5);

@@ -18,6 +18,7 @@
 //! | [`eval`] | losses, per-axis errors, every decoder, predictions |
 //! | [`torch`] | the PyTorch `state_dict`, both ways |
 //! | [`plot`] | the loss curve and heatmap figures |
+//! | [`threads`] | the thread pool, the training thread one of its threads |
 //! | [`error`] | the one error type |
 
 pub mod batch;
@@ -36,6 +37,7 @@ pub mod spec;
 pub mod split;
 pub mod stopping;
 pub mod summary;
+pub mod threads;
 pub mod torch;
 pub mod train;
 
