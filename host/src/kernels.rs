@@ -55,6 +55,18 @@ impl Dispatch {
             Dispatch::Avx512 => "avx512",
         }
     }
+
+    /// `self` where this CPU runs it, else the portable kernels: a hand-built `Dispatch` is
+    /// checked here, so the kernels' unsafe calls never run an instruction the CPU lacks.
+    fn checked(self) -> Dispatch {
+        match self {
+            #[cfg(target_arch = "x86_64")]
+            Dispatch::Avx512 if std::arch::is_x86_feature_detected!("avx512f") => self,
+            #[cfg(target_arch = "x86_64")]
+            Dispatch::Avx2 if std::arch::is_x86_feature_detected!("avx2") => self,
+            _ => Dispatch::Portable,
+        }
+    }
 }
 
 impl PartialOrd for Dispatch {
@@ -71,50 +83,37 @@ impl Ord for Dispatch {
 
 impl Kernels for Dispatch {
     fn chunk_maxima(&self, z: &[f32], chunk: usize, maxima: &mut [f32]) -> bool {
-        match self {
+        match self.checked() {
             #[cfg(target_arch = "x86_64")]
-            // SAFETY: `detect` chose these kernels only where the CPU has the feature; a
-            // hand-built `Dispatch` is checked again here.
-            Dispatch::Avx512 if std::arch::is_x86_feature_detected!("avx512f") => unsafe {
-                x86::chunk_maxima_avx512(z, chunk, maxima)
-            },
+            // SAFETY: `checked` keeps AVX-512 only where the CPU has it.
+            Dispatch::Avx512 => unsafe { x86::chunk_maxima_avx512(z, chunk, maxima) },
             #[cfg(target_arch = "x86_64")]
             // SAFETY: as above, for AVX2.
-            Dispatch::Avx2 if std::arch::is_x86_feature_detected!("avx2") => unsafe {
-                x86::chunk_maxima_avx2(z, chunk, maxima)
-            },
+            Dispatch::Avx2 => unsafe { x86::chunk_maxima_avx2(z, chunk, maxima) },
             _ => Portable.chunk_maxima(z, chunk, maxima),
         }
     }
 
     fn exp_fast_sums(&self, z: &[f32], m: f32, acc: &mut Lanes, acc_z: &mut Lanes) {
-        match self {
+        match self.checked() {
             #[cfg(target_arch = "x86_64")]
-            // SAFETY: as in `chunk_maxima`.
-            Dispatch::Avx512 if std::arch::is_x86_feature_detected!("avx512f") => unsafe {
-                x86::exp_fast_sums_avx512(z, m, acc, acc_z)
-            },
+            // SAFETY: `checked` keeps AVX-512 only where the CPU has it.
+            Dispatch::Avx512 => unsafe { x86::exp_fast_sums_avx512(z, m, acc, acc_z) },
             #[cfg(target_arch = "x86_64")]
-            // SAFETY: as in `chunk_maxima`.
-            Dispatch::Avx2 if std::arch::is_x86_feature_detected!("avx2") => unsafe {
-                x86::exp_fast_sums_avx2(z, m, acc, acc_z)
-            },
+            // SAFETY: as above, for AVX2.
+            Dispatch::Avx2 => unsafe { x86::exp_fast_sums_avx2(z, m, acc, acc_z) },
             _ => Portable.exp_fast_sums(z, m, acc, acc_z),
         }
     }
 
     fn exp_fast_sum(&self, z: &[f32], m: f32, acc: &mut Lanes) {
-        match self {
+        match self.checked() {
             #[cfg(target_arch = "x86_64")]
-            // SAFETY: as in `chunk_maxima`.
-            Dispatch::Avx512 if std::arch::is_x86_feature_detected!("avx512f") => unsafe {
-                x86::exp_fast_sum_avx512(z, m, acc)
-            },
+            // SAFETY: `checked` keeps AVX-512 only where the CPU has it.
+            Dispatch::Avx512 => unsafe { x86::exp_fast_sum_avx512(z, m, acc) },
             #[cfg(target_arch = "x86_64")]
-            // SAFETY: as in `chunk_maxima`.
-            Dispatch::Avx2 if std::arch::is_x86_feature_detected!("avx2") => unsafe {
-                x86::exp_fast_sum_avx2(z, m, acc)
-            },
+            // SAFETY: as above, for AVX2.
+            Dispatch::Avx2 => unsafe { x86::exp_fast_sum_avx2(z, m, acc) },
             _ => Portable.exp_fast_sum(z, m, acc),
         }
     }
