@@ -59,12 +59,10 @@ impl Dispatch {
     /// `self` where this CPU runs it, else the portable kernels: a hand-built `Dispatch` is
     /// checked here, so the kernels' unsafe calls never run an instruction the CPU lacks.
     fn checked(self) -> Dispatch {
-        match self {
-            #[cfg(target_arch = "x86_64")]
-            Dispatch::Avx512 if std::arch::is_x86_feature_detected!("avx512f") => self,
-            #[cfg(target_arch = "x86_64")]
-            Dispatch::Avx2 if std::arch::is_x86_feature_detected!("avx2") => self,
-            _ => Dispatch::Portable,
+        if self <= Dispatch::detect() {
+            self
+        } else {
+            Dispatch::Portable
         }
     }
 }
