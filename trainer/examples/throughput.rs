@@ -1,5 +1,6 @@
 //! Training throughput: seconds per step, achieved GFLOP/s against faer's GEMM rate measured in
-//! the same process, and peak RSS against parameters + optimizer state + activations.
+//! the same process, and peak RSS against parameters + AdamW moments + activations (the step
+//! applies each gradient as it is formed, so it holds no full-size gradient).
 //!
 //! `cargo run --release -p actionmap-trainer --example throughput -- cpu|oft|published|small
 //! [steps] [--no-probe]` (`bash bench/train.sh` runs them and prints the table). `published` is
@@ -16,6 +17,7 @@ use actionmap_core::spec::HeadKind;
 use actionmap_core::synth::Rng;
 use actionmap_core::{ActionLayout, HeadSpec, InputMode};
 use actionmap_trainer::gemm::{gemm, M};
+use actionmap_trainer::grads;
 use actionmap_trainer::model::{Batch, Cache, Model};
 use actionmap_trainer::optim::AdamW;
 
@@ -99,7 +101,6 @@ fn main() {
     let actions: Vec<f32> = (0..rows * d).map(|_| rng.range(-1.0, 1.0)).collect();
     let mut model = Model::init(spec.clone(), 3).unwrap();
     let mut opt = AdamW::new(model.params.len(), 0.0);
-    let mut grads = vec![0.0f32; model.params.len()];
     let mut cache = Cache::default();
     let batch_view = Batch {
         features: &features,
@@ -113,9 +114,8 @@ fn main() {
     for i in 0..steps + 1 {
         let start = Instant::now();
         model
-            .loss_and_grad(&batch_view, &mut cache, &mut grads)
+            .train_step(&batch_view, &mut cache, &mut opt, 5e-4)
             .unwrap();
-        opt.step(&mut model.params, &grads, 5e-4);
         if i > 0 {
             times.push(start.elapsed().as_secs_f64());
             rates.push(probe.as_mut().map_or(f64::NAN, |p| p()));
@@ -150,7 +150,9 @@ fn main() {
     let params = model.params.len();
     let acts = rows
         * (2 * h + 2 * hidden + 3 * 2 * hidden + th + rh + spec.trans_bins() + spec.rot_bins() + 2);
-    let budget_mb = (4 * params * 4 + 4 * acts + 4 * rows * h) as f64 / 1048576.0;
+    // Parameters and both AdamW moments; the step applies each gradient as it is formed, one
+    // tile at a time, so no full-size gradient is held.
+    let budget_mb = (4 * (3 * params + acts + rows * h + grads::TILE)) as f64 / 1048576.0;
     println!(
         "{which}\t{params}\t{step:.4}\t{:.1}\t{rate:.1}\t{percent:.0}\t{:.0}\t{budget_mb:.0}",
         flops / step / 1e9,

@@ -9,6 +9,9 @@ pub struct M<'a> {
     data: &'a [f32],
     rows: usize,
     cols: usize,
+    /// The stored columns viewed: `first..first + n`.
+    first: usize,
+    n: usize,
     t: bool,
 }
 
@@ -20,7 +23,20 @@ impl<'a> M<'a> {
             data,
             rows,
             cols,
+            first: 0,
+            n: cols,
             t: false,
+        }
+    }
+
+    /// Stored columns `range` only (columns of the matrix as stored, before any transpose): a
+    /// strided view, no copy.
+    pub fn cols(self, range: std::ops::Range<usize>) -> Self {
+        debug_assert!(range.start <= range.end && range.end <= self.n);
+        M {
+            first: self.first + range.start,
+            n: range.len(),
+            ..self
         }
     }
 
@@ -30,7 +46,8 @@ impl<'a> M<'a> {
     }
 
     fn view(&self) -> MatRef<'a, f32> {
-        let m = MatRef::from_row_major_slice(self.data, self.rows, self.cols);
+        let m = MatRef::from_row_major_slice(self.data, self.rows, self.cols)
+            .subcols(self.first, self.n);
         if self.t {
             m.transpose()
         } else {
@@ -79,6 +96,26 @@ mod tests {
         for (x, y) in c.iter().zip(&before) {
             assert!((x - 2.0 * y).abs() < 1e-4);
         }
+    }
+
+    #[test]
+    fn column_views_multiply_as_their_copies() {
+        let a: Vec<f32> = (0..20).map(|i| (i as f32).sin()).collect(); // 4x5
+        let b: Vec<f32> = (0..12).map(|i| (i as f32).cos()).collect(); // 4x3
+                                                                       // (a[:, 1..4])^T b: 3x3.
+        let mut c = vec![0.0; 9];
+        gemm(
+            &mut c,
+            M::new(&a, 4, 5).cols(1..4).t(),
+            M::new(&b, 4, 3),
+            false,
+        );
+        let sub: Vec<f32> = (0..4)
+            .flat_map(|r| a[r * 5 + 1..r * 5 + 4].to_vec())
+            .collect();
+        let mut want = vec![0.0; 9];
+        gemm(&mut want, M::new(&sub, 4, 3).t(), M::new(&b, 4, 3), false);
+        assert_eq!(c, want);
     }
 
     fn transpose(x: &[f32], r: usize, c: usize) -> Vec<f32> {

@@ -3,6 +3,8 @@
 //! Rows are independent samples (chunk slots), processed in parallel with rayon. The per-row
 //! normalization is `actionmap_core::nn`'s, so the trainer's forward pass is the core's.
 
+use std::ops::Range;
+
 use actionmap_core::nn;
 use rayon::prelude::*;
 
@@ -92,24 +94,31 @@ pub fn linear(x: &[f32], i: usize, w: &[f32], b: &[f32], y: &mut Vec<f32>) {
     gemm(y, M::new(x, rows, i), M::new(w, o, i).t(), true);
 }
 
-/// Backward of [`linear`]: `dW = dy^T x`, `db = colsum(dy)`, and `dx (+)= dy W` if asked.
-pub fn linear_backward(
-    dy: &[f32],
-    x: &[f32],
-    i: usize,
-    w: &[f32],
-    dw: &mut [f32],
-    db: &mut [f32],
-    dx: Option<(&mut [f32], bool)>,
-) {
+/// Backward of [`linear`] into its input: `dx (+)= dy W` for `W: [o, i]`.
+pub fn linear_input_grad(dy: &[f32], w: &[f32], i: usize, dx: &mut [f32], add: bool) {
+    let o = w.len() / i;
+    let rows = dy.len() / o;
+    gemm(dx, M::new(dy, rows, o), M::new(w, o, i), add);
+}
+
+/// Backward of [`linear`] into its bias: `db = colsum(dy)` for `dy: [rows, db.len()]`.
+pub fn bias_grad(dy: &[f32], db: &mut [f32]) {
     let o = db.len();
     let rows = dy.len() / o;
-    gemm(dw, M::new(dy, rows, o).t(), M::new(x, rows, i), false);
     let ones = vec![1.0f32; rows];
     gemm(db, M::new(&ones, 1, rows), M::new(dy, rows, o), false);
-    if let Some((dx, add)) = dx {
-        gemm(dx, M::new(dy, rows, o), M::new(w, o, i), add);
-    }
+}
+
+/// Backward of [`linear`] into rows `out` of its weight: `dW[out] = dy[:, out]^T x`, with `dy:
+/// [rows, o]`, `x: [rows, i]` and `dw: [out.len(), i]`.
+pub fn weight_grad(dy: &[f32], o: usize, x: &[f32], i: usize, out: Range<usize>, dw: &mut [f32]) {
+    let rows = dy.len() / o;
+    gemm(
+        dw,
+        M::new(dy, rows, o).cols(out).t(),
+        M::new(x, rows, i),
+        false,
+    );
 }
 
 /// ReLU in place.

@@ -12,6 +12,7 @@
 //! | [`split`] | episode-held-out validation, stratified data fractions |
 //! | [`batch`] | batches gathered from the features file |
 //! | [`model`], [`layers`], [`gemm`] | the forward and backward pass |
+//! | [`grads`] | where the backward pass puts gradients: kept, or applied as they come |
 //! | [`optim`] | AdamW and the schedules |
 //! | [`train`], [`sampler`], [`checkpoint`] | the loop, its batch order, resumable bit for bit |
 //! | [`stopping`], [`summary`] | the budget rule, the fit's summary (`--summary`) |
@@ -27,6 +28,7 @@ pub mod config;
 pub mod error;
 pub mod eval;
 pub mod gemm;
+pub mod grads;
 pub mod interrupt;
 pub mod layers;
 pub mod model;

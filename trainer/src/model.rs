@@ -10,7 +10,9 @@ use actionmap_core::{loss, nn};
 use actionmap_core::{ChunkLogits, HeadSpec, InputMode};
 use rayon::prelude::*;
 
+use crate::grads::{Apply, Grads, Keep};
 use crate::layers::{self, NormCache};
+use crate::optim::AdamW;
 
 /// A head being trained.
 #[derive(Clone)]
@@ -72,6 +74,8 @@ pub struct Cache {
     on: Vec<f32>,
     norm_out: NormCache,
     tmp: Vec<f32>,
+    /// The gradient tiles of [`Model::train_step`].
+    scratch: Vec<f32>,
 }
 
 #[derive(Default)]
@@ -189,13 +193,11 @@ impl Model {
 
     /// The table entry of a tensor, if the head has it.
     fn entry(&self, param: Param, kind: Kind) -> Option<&TensorEntry> {
-        self.tensors
-            .iter()
-            .find(|t| t.param == param && t.kind == kind)
+        entry(&self.tensors, param, kind)
     }
 
     fn find(&self, param: Param, kind: Kind) -> &TensorEntry {
-        self.entry(param, kind).expect("tensor of a validated spec")
+        find(&self.tensors, param, kind)
     }
 
     fn p(&self, param: Param, kind: Kind) -> &[f32] {
@@ -217,16 +219,6 @@ impl Model {
     fn p_opt(&self, param: Param, kind: Kind) -> &[f32] {
         self.entry(param, kind)
             .map_or(&[], |t| &self.params[t.offset..t.offset + t.len()])
-    }
-
-    /// The gradient slices of a Linear or LayerNorm `param`: (weight, bias).
-    fn g2<'g>(&self, grads: &'g mut [f32], param: Param) -> (&'g mut [f32], &'g mut [f32]) {
-        let (w, b) = (self.find(param, Kind::Weight), self.find(param, Kind::Bias));
-        let (head, tail) = grads.split_at_mut(b.offset);
-        (
-            &mut head[w.offset..w.offset + w.len()],
-            &mut tail[..b.len()],
-        )
     }
 
     /// Runs the forward pass; outputs are in `cache.lt`, `cache.lr`, `cache.lg`.
@@ -322,7 +314,39 @@ impl Model {
         self.forward(batch, cache);
         let loss = self.output_grad(batch, cache)?;
         // Every gradient is written, never accumulated, so `grads` needs no zeroing pass.
-        self.backward(cache, grads);
+        let mut sink = Keep::new(&self.params, grads);
+        Backward {
+            spec: &self.spec,
+            tensors: &self.tensors,
+            sink: &mut sink,
+        }
+        .run(cache);
+        Ok(loss)
+    }
+
+    /// One training step: forward, loss, and a backward pass that applies each gradient with
+    /// `opt` at learning rate `lr` as soon as it is complete ([`Apply`]): the parameters
+    /// [`Model::loss_and_grad`] and [`AdamW::step`] would give, without a full-size gradient
+    /// buffer. A loss that cannot be formed (NaN logits) leaves the parameters untouched.
+    pub fn train_step(
+        &mut self,
+        batch: &Batch<'_>,
+        cache: &mut Cache,
+        opt: &mut AdamW,
+        lr: f32,
+    ) -> actionmap_core::Result<Loss> {
+        self.forward(batch, cache);
+        let loss = self.output_grad(batch, cache)?;
+        let mut scratch = std::mem::take(&mut cache.scratch);
+        let fixed = self.spec.fixed_params();
+        let mut sink = Apply::new(&mut self.params, opt, lr, fixed, &mut scratch);
+        Backward {
+            spec: &self.spec,
+            tensors: &self.tensors,
+            sink: &mut sink,
+        }
+        .run(cache);
+        cache.scratch = scratch;
         Ok(loss)
     }
 
@@ -413,127 +437,6 @@ impl Model {
         }
     }
 
-    fn backward(&self, cache: &mut Cache, grads: &mut [f32]) {
-        let s = &self.spec;
-        let (h, d) = (s.in_dim as usize, s.hidden as usize);
-        let rows = cache.out.len() / d;
-        let mut dout = vec![0.0f32; rows * d];
-        match s.kind {
-            HeadKind::Heatmap => {
-                let th = s.trans_hidden as usize;
-                let mut dh = vec![0.0f32; rows * th];
-                self.branch_backward(
-                    grads,
-                    Param::TransOut,
-                    Param::TransHidden,
-                    &cache.lt,
-                    &cache.ht,
-                    th,
-                    &cache.out,
-                    &mut dh,
-                    &mut dout,
-                );
-                if s.rot_grid.is_some() {
-                    let rh = s.rot_hidden as usize;
-                    let mut dh = vec![0.0f32; rows * rh];
-                    self.branch_backward(
-                        grads,
-                        Param::RotOut,
-                        Param::RotHidden,
-                        &cache.lr,
-                        &cache.hr,
-                        rh,
-                        &cache.out,
-                        &mut dh,
-                        &mut dout,
-                    );
-                }
-                if s.grip_bins > 0 {
-                    let w = self.p(Param::Grip, Kind::Weight);
-                    let (dw, db) = self.g2(grads, Param::Grip);
-                    layers::linear_backward(
-                        &cache.lg,
-                        &cache.out,
-                        d,
-                        w,
-                        dw,
-                        db,
-                        Some((&mut dout, true)),
-                    );
-                }
-            }
-            HeadKind::Regression => {
-                let mut don = vec![0.0f32; rows * d];
-                let w = self.p(Param::Out, Kind::Weight);
-                let (dw, db) = self.g2(grads, Param::Out);
-                layers::linear_backward(
-                    &cache.lg,
-                    &cache.on,
-                    d,
-                    w,
-                    dw,
-                    db,
-                    Some((&mut don, false)),
-                );
-                let g = self.p(Param::OutNorm, Kind::Weight);
-                let (dg, db) = self.g2(grads, Param::OutNorm);
-                layers::layer_norm_backward(
-                    &don,
-                    d,
-                    g,
-                    &cache.norm_out,
-                    dg,
-                    db,
-                    Some((&mut dout, true)),
-                );
-            }
-        }
-        // Residual blocks, last first: a' = a + relu(W LN(a) + b).
-        cache.tmp.resize(rows * d, 0.0);
-        for (i, bc) in cache.blocks.iter().enumerate().rev() {
-            let i = i as u8;
-            let mut du = dout.clone();
-            layers::relu_backward(&mut du, &bc.v);
-            let w = self.p(Param::BlockLinear(i), Kind::Weight);
-            let (dw, db) = self.g2(grads, Param::BlockLinear(i));
-            layers::linear_backward(&du, &bc.ln, d, w, dw, db, Some((&mut cache.tmp, false)));
-            let g = self.p(Param::BlockNorm(i), Kind::Weight);
-            let (dg, db) = self.g2(grads, Param::BlockNorm(i));
-            layers::layer_norm_backward(
-                &cache.tmp,
-                d,
-                g,
-                &bc.norm,
-                dg,
-                db,
-                Some((&mut dout, true)),
-            );
-        }
-        // Input projection and LayerNorm.
-        layers::relu_backward(&mut dout, &cache.a0);
-        let w = self.p(Param::InProj, Kind::Weight);
-        let (dw, db) = self.g2(grads, Param::InProj);
-        let mut dln0 = vec![0.0f32; rows * h];
-        layers::linear_backward(&dout, &cache.ln0, h, w, dw, db, Some((&mut dln0, false)));
-        let g = self.p(Param::InNorm, Kind::Weight);
-        let (dg, db) = self.g2(grads, Param::InNorm);
-        if s.input == InputMode::PerObservation {
-            let mut dx0 = vec![0.0f32; rows * h];
-            layers::layer_norm_backward(&dln0, h, g, &cache.norm0, dg, db, Some((&mut dx0, false)));
-            let e = self.find(Param::SlotEmbed, Kind::Weight);
-            let de = &mut grads[e.offset..e.offset + e.len()];
-            de.fill(0.0);
-            let t = s.chunk();
-            for (r, row) in dx0.chunks_exact(h).enumerate() {
-                for (o, &v) in de[(r % t) * h..][..h].iter_mut().zip(row) {
-                    *o += v;
-                }
-            }
-        } else {
-            layers::layer_norm_backward(&dln0, h, g, &cache.norm0, dg, db, None);
-        }
-    }
-
     /// `y = x W^T + b` with `param`'s weight and bias; `x` is `[rows, i]`.
     fn linear(&self, param: Param, x: &[f32], i: usize, y: &mut Vec<f32>) {
         layers::linear(
@@ -559,31 +462,165 @@ impl Model {
         layers::relu(hidden);
         self.linear(out_p, hidden, hw, logits);
     }
+}
 
-    /// Backward of `out -> Linear -> ReLU -> Linear -> logits`; `dlogits` are the logits'
+/// The backward pass over the tensors of a head, gradients into `sink`.
+struct Backward<'a> {
+    spec: &'a HeadSpec,
+    tensors: &'a [TensorEntry],
+    sink: &'a mut dyn Grads,
+}
+
+impl Backward<'_> {
+    fn find(&self, param: Param, kind: Kind) -> TensorEntry {
+        *find(self.tensors, param, kind)
+    }
+
+    /// The backward pass from the output gradients in `cache` (after `output_grad`).
+    fn run(&mut self, cache: &mut Cache) {
+        let s = self.spec;
+        let (h, d) = (s.in_dim as usize, s.hidden as usize);
+        let rows = cache.out.len() / d;
+        let mut dout = vec![0.0f32; rows * d];
+        match s.kind {
+            HeadKind::Heatmap => {
+                let th = s.trans_hidden as usize;
+                let mut dh = vec![0.0f32; rows * th];
+                self.branch(
+                    Param::TransOut,
+                    Param::TransHidden,
+                    &cache.lt,
+                    &cache.ht,
+                    &cache.out,
+                    &mut dh,
+                    &mut dout,
+                );
+                if s.rot_grid.is_some() {
+                    let rh = s.rot_hidden as usize;
+                    let mut dh = vec![0.0f32; rows * rh];
+                    self.branch(
+                        Param::RotOut,
+                        Param::RotHidden,
+                        &cache.lr,
+                        &cache.hr,
+                        &cache.out,
+                        &mut dh,
+                        &mut dout,
+                    );
+                }
+                if s.grip_bins > 0 {
+                    self.linear(Param::Grip, &cache.lg, &cache.out, Some((&mut dout, true)));
+                }
+            }
+            HeadKind::Regression => {
+                let mut don = vec![0.0f32; rows * d];
+                self.linear(Param::Out, &cache.lg, &cache.on, Some((&mut don, false)));
+                let dx = Some((dout.as_mut_slice(), true));
+                self.norm(Param::OutNorm, &don, &cache.norm_out, dx);
+            }
+        }
+        // Residual blocks, last first: a' = a + relu(W LN(a) + b).
+        cache.tmp.resize(rows * d, 0.0);
+        for (i, bc) in cache.blocks.iter().enumerate().rev() {
+            let i = i as u8;
+            let mut du = dout.clone();
+            layers::relu_backward(&mut du, &bc.v);
+            let dx = Some((cache.tmp.as_mut_slice(), false));
+            self.linear(Param::BlockLinear(i), &du, &bc.ln, dx);
+            let dx = Some((dout.as_mut_slice(), true));
+            self.norm(Param::BlockNorm(i), &cache.tmp, &bc.norm, dx);
+        }
+        // Input projection and LayerNorm.
+        layers::relu_backward(&mut dout, &cache.a0);
+        let mut dln0 = vec![0.0f32; rows * h];
+        self.linear(Param::InProj, &dout, &cache.ln0, Some((&mut dln0, false)));
+        if s.input == InputMode::PerObservation {
+            let mut dx0 = vec![0.0f32; rows * h];
+            self.norm(Param::InNorm, &dln0, &cache.norm0, Some((&mut dx0, false)));
+            let e = self.find(Param::SlotEmbed, Kind::Weight);
+            let range = e.offset..e.offset + e.len();
+            let (_, de) = self.sink.open(range.clone());
+            de.fill(0.0);
+            let t = s.chunk();
+            for (r, row) in dx0.chunks_exact(h).enumerate() {
+                for (o, &v) in de[(r % t) * h..][..h].iter_mut().zip(row) {
+                    *o += v;
+                }
+            }
+            self.sink.close(range);
+        } else {
+            self.norm(Param::InNorm, &dln0, &cache.norm0, None);
+        }
+    }
+
+    /// Backward of the Linear `param` (`y = x W^T + b`, `x: [rows, i]`): its weight and bias
+    /// gradients, and `dx (+)= dy W` when asked.
+    fn linear(&mut self, param: Param, dy: &[f32], x: &[f32], dx: Option<(&mut [f32], bool)>) {
+        let (w, b) = (self.find(param, Kind::Weight), self.find(param, Kind::Bias));
+        let (o, i) = (w.shape[0], w.shape[1]);
+        // The input's gradient first: it reads W, which the sink may update once W's gradient
+        // is complete.
+        if let Some((dx, add)) = dx {
+            let wp = &self.sink.params()[w.offset..w.offset + w.len()];
+            layers::linear_input_grad(dy, wp, i, dx, add);
+        }
+        let range = b.offset..b.offset + b.len();
+        layers::bias_grad(dy, self.sink.open(range.clone()).1);
+        self.sink.close(range);
+        let tile = self.sink.tile_rows(o, i).max(1);
+        for first in (0..o).step_by(tile) {
+            let out = first..(first + tile).min(o);
+            let range = w.offset + out.start * i..w.offset + out.end * i;
+            layers::weight_grad(dy, o, x, i, out, self.sink.open(range.clone()).1);
+            self.sink.close(range);
+        }
+    }
+
+    /// Backward of the LayerNorm `param` over rows of `n = g.len()`: its gain and bias
+    /// gradients (adjacent in the payload), and `dx` when asked.
+    fn norm(
+        &mut self,
+        param: Param,
+        dy: &[f32],
+        cache: &NormCache,
+        dx: Option<(&mut [f32], bool)>,
+    ) {
+        let (g, b) = (self.find(param, Kind::Weight), self.find(param, Kind::Bias));
+        let range = g.offset..b.offset + b.len();
+        let (params, buf) = self.sink.open(range.clone());
+        let (dg, db) = buf.split_at_mut(g.len());
+        let gain = &params[g.offset..g.offset + g.len()];
+        layers::layer_norm_backward(dy, g.len(), gain, cache, dg, db, dx);
+        self.sink.close(range);
+    }
+
+    /// Backward of `trunk -> Linear -> ReLU -> Linear -> logits`; `dlogits` are the logits'
     /// gradients, `hidden` the ReLU output; adds into `dout`.
     #[allow(clippy::too_many_arguments)]
-    fn branch_backward(
-        &self,
-        grads: &mut [f32],
+    fn branch(
+        &mut self,
         out_p: Param,
         hid_p: Param,
         dlogits: &[f32],
         hidden: &[f32],
-        hw: usize,
         trunk: &[f32],
         dh: &mut [f32],
         dout: &mut [f32],
     ) {
-        let d = self.spec.hidden as usize;
-        let w2 = self.p(out_p, Kind::Weight);
-        let (dw, db) = self.g2(grads, out_p);
-        layers::linear_backward(dlogits, hidden, hw, w2, dw, db, Some((dh, false)));
+        self.linear(out_p, dlogits, hidden, Some((dh, false)));
         layers::relu_backward(dh, hidden);
-        let w1 = self.p(hid_p, Kind::Weight);
-        let (dw, db) = self.g2(grads, hid_p);
-        layers::linear_backward(dh, trunk, d, w1, dw, db, Some((dout, true)));
+        self.linear(hid_p, dh, trunk, Some((dout, true)));
     }
+}
+
+/// The table entry of a tensor, if the head has it.
+fn entry(tensors: &[TensorEntry], param: Param, kind: Kind) -> Option<&TensorEntry> {
+    tensors.iter().find(|t| t.param == param && t.kind == kind)
+}
+
+/// The table entry of a tensor every head of its kind has.
+fn find(tensors: &[TensorEntry], param: Param, kind: Kind) -> &TensorEntry {
+    entry(tensors, param, kind).expect("tensor of a validated spec")
 }
 
 /// The input width of the Linear whose weight or bias `t` is.

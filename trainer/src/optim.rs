@@ -85,14 +85,40 @@ impl AdamW {
 
     /// One update of `params` with `grads` at learning rate `lr`.
     pub fn step(&mut self, params: &mut [f32], grads: &[f32], lr: f32) {
+        let step = self.begin(lr);
+        self.update(step, 0, params, grads);
+    }
+
+    /// Starts a step at learning rate `lr`: its coefficients, for [`AdamW::update`] on every
+    /// parameter once.
+    pub fn begin(&mut self, lr: f32) -> Step {
         self.t += 1;
-        let bc1 = 1.0 - BETA1.powi(self.t as i32);
-        let bc2 = 1.0 - BETA2.powi(self.t as i32);
-        let decay = 1.0 - lr * self.weight_decay;
+        Step {
+            lr,
+            bc1: 1.0 - BETA1.powi(self.t as i32),
+            bc2: 1.0 - BETA2.powi(self.t as i32),
+            decay: 1.0 - lr * self.weight_decay,
+        }
+    }
+
+    /// Updates the parameters `at..at + params.len()` of the optimized vector with their
+    /// gradients: a step's parameters may come a piece at a time, in any order.
+    pub fn update(&mut self, step: Step, at: usize, params: &mut [f32], grads: &[f32]) {
+        let n = params.len();
+        let Step {
+            lr,
+            bc1,
+            bc2,
+            decay,
+        } = step;
         params
             .par_iter_mut()
             .zip(grads.par_iter())
-            .zip(self.m.par_iter_mut().zip(self.v.par_iter_mut()))
+            .zip(
+                self.m[at..at + n]
+                    .par_iter_mut()
+                    .zip(self.v[at..at + n].par_iter_mut()),
+            )
             .for_each(|((p, &g), (m, v))| {
                 *m = BETA1 * *m + (1.0 - BETA1) * g;
                 *v = BETA2 * *v + (1.0 - BETA2) * g * g;
@@ -100,6 +126,15 @@ impl AdamW {
                 *p = *p * decay - lr * update;
             });
     }
+}
+
+/// One AdamW step's coefficients, from [`AdamW::begin`].
+#[derive(Debug, Clone, Copy)]
+pub struct Step {
+    lr: f32,
+    bc1: f32,
+    bc2: f32,
+    decay: f32,
 }
 
 #[cfg(test)]
@@ -124,5 +159,21 @@ mod tests {
         let mut p = vec![1.0, -1.0];
         opt.step(&mut p, &[0.3, -2.0], 0.1);
         assert!((p[0] - 0.9).abs() < 1e-6 && (p[1] + 0.9).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_step_taken_in_pieces_is_the_whole_step() {
+        let grads: Vec<f32> = (0..10).map(|i| (i as f32 * 0.7).sin()).collect();
+        let (mut whole, mut pieces) = (AdamW::new(10, 0.01), AdamW::new(10, 0.01));
+        let (mut p, mut q) = (vec![0.5f32; 10], vec![0.5f32; 10]);
+        for _ in 0..3 {
+            whole.step(&mut p, &grads, 1e-2);
+            let step = pieces.begin(1e-2);
+            for (at, n) in [(7, 3), (0, 4), (4, 3)] {
+                pieces.update(step, at, &mut q[at..at + n], &grads[at..at + n]);
+            }
+        }
+        assert_eq!(p, q);
+        assert_eq!((whole.m, whole.v, whole.t), (pieces.m, pieces.v, pieces.t));
     }
 }

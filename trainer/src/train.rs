@@ -154,7 +154,6 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
         cursor,
         rng: Rng::new(rng),
     };
-    let mut grads = vec![0.0; model.params.len()];
     let mut cache = Cache::default();
     let bar = progress(cfg);
     bar.set_position(first as u64);
@@ -167,15 +166,6 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
         }
         let idx = sampler.next(cfg.batch);
         let g = gather(ds, &idx);
-        // A diverged run (NaN logits) says at which step and what to try.
-        let loss = model
-            .loss_and_grad(&g.batch(), &mut cache, &mut grads)
-            .map_err(|e| {
-                TrainError::Config(format!(
-                    "step {}: {e} (the run diverged: try a lower --lr)",
-                    step + 1
-                ))
-            })?;
         let lr = learning_rate(
             cfg.schedule,
             cfg.lr,
@@ -184,9 +174,16 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
             step,
             cfg.steps,
         );
-        // The fixed parameters (the input standardization, first in the payload) are not trained.
-        let fixed = model.spec.fixed_params();
-        opt.step(&mut model.params[fixed..], &grads[fixed..], lr);
+        // A diverged run (NaN logits) says at which step and what to try; its parameters are
+        // those of the step before.
+        let loss = model
+            .train_step(&g.batch(), &mut cache, &mut opt, lr)
+            .map_err(|e| {
+                TrainError::Config(format!(
+                    "step {}: {e} (the run diverged: try a lower --lr)",
+                    step + 1
+                ))
+            })?;
         done = step + 1;
         let last = done == cfg.steps;
         let val = if !sp.val.is_empty() && cfg.validates_after(done) {
