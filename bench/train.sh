@@ -3,11 +3,11 @@
 # and on one thread at the MetaWorld benchmark's small head (49-D input, trunk 256, 24x24x12,
 # batch 32; its GEMM peer single-threaded too): seconds per step (median), achieved GFLOP/s of
 # the step's Linear layers against faer's GEMM rate measured in the same process (alternating),
-# and peak RSS against params + grads + AdamW moments + activations. Then the training step
-# against PyTorch at the published shape (input 512, trunk 1024, branches 1024 / 512, 48x48x24 +
-# 24^3, batch 64 x 8, 68 M parameters): `trainer`'s step (the throughput example, no GEMM probe)
-# and the package's PyTorch module (python/bench/train_torch.py, f32 and bf16 autocast, 2
-# threads, fused AdamW; bf16 only on a CPU with bf16 instructions) alternate, one process each
+# and peak RSS against params + AdamW moments + activations + one gradient tile. Then the
+# training step against PyTorch at the published shape (input 512, trunk 1024, branches
+# 1024 / 512, 48x48x24 + 24^3, batch 64 x 8, 68 M parameters): `trainer`'s step (the throughput
+# example, no GEMM probe) and the package's PyTorch module (python/bench/train_torch.py, f32 and
+# bf16 autocast, 2 threads, fused AdamW; bf16 only on a CPU with bf16 instructions) alternate, one process each
 # per round, ROUNDS rounds; the table gives the medians over rounds of each round's median step,
 # the peak RSS, and the ratios. The same again while another process keeps one core busy (a
 # spinning python3).
@@ -17,7 +17,7 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.."
 steps=${1:-5}
 cargo build --release -q -p actionmap-trainer --example throughput
 bin=target/release/examples/throughput
-echo "| head | params | s / step (median) | GFLOP/s | faer GEMM GFLOP/s | % of GEMM | peak RSS (MB) | params+grads+moments+activations (MB) |"
+echo "| head | params | s / step (median) | GFLOP/s | faer GEMM GFLOP/s | % of GEMM | peak RSS (MB) | params+moments+activations+tile (MB) |"
 echo "|---|---:|---:|---:|---:|---:|---:|---:|"
 row() { awk -F'\t' '{printf "| %s | %s | %s | %s | %s | %s | %s | %s |\n", $1, $2, $3, $4, $5, $6, $7, $8}'; }
 for which in cpu oft; do

@@ -1,6 +1,9 @@
 """The table of `bench/train.sh`'s training-step comparison, from its raw lines: load, side
 name, parameters, seconds per step, then (trainer) GFLOP/s, GEMM rate, % of GEMM, peak RSS,
-budget or (PyTorch) peak RSS. Medians over rounds; ratios against the trainer's row.
+budget or (PyTorch) peak RSS. Medians over rounds; ratios against the trainer's row. Exits 1
+if a target of issue #11 is missed: the trainer's step at least 2x PyTorch f32's and 1.7x
+PyTorch bf16 autocast's on the quiet machine, 1.5x PyTorch f32's with one core busy, and its
+peak RSS at most 0.5x each PyTorch side's.
 
     python python/bench/train_report.py RAW
 """
@@ -10,6 +13,11 @@ import sys
 
 TRAINER = "published"
 SIDES = {TRAINER: "trainer (f32)", "torch f32": "PyTorch f32", "torch bf16": "PyTorch bf16"}
+# The least speed-up of the trainer over each side, per load; a side absent from the run (bf16
+# on a CPU without bf16 instructions) is not checked.
+SPEED_UP = {("quiet", "torch f32"): 2.0, ("quiet", "torch bf16"): 1.7,
+            ("loaded", "torch f32"): 1.5}
+RSS_RATIO = 0.5
 
 
 def main() -> None:
@@ -17,6 +25,7 @@ def main() -> None:
     print("| machine | side | params | s / step | peak RSS (MB) | trainer's speed-up "
           "| trainer's RSS / side's |")
     print("|---|---|---:|---:|---:|---:|---:|")
+    missed, met = [], []
     for load in ("quiet", "loaded"):
         by_side: dict[str, list[list[str]]] = {}
         for r in rows:
@@ -37,6 +46,21 @@ def main() -> None:
             ratio = "" if k == TRAINER else f"{mine[1] / rss:.2f}"
             print(f"| {load} | {name} ({n} rounds) | {params} | {step:.3f} | {rss:.0f} | {up} "
                   f"| {ratio} |")
+            if k == TRAINER:
+                continue
+            want = SPEED_UP.get((load, k))
+            if want is not None:
+                line = f"{load}, against {name}: {step / mine[0]:.2f}x (target >= {want:g}x)"
+                (met if step / mine[0] >= want else missed).append(line)
+            line = f"{load}, peak RSS against {name}: {mine[1] / rss:.2f}x (target <= {RSS_RATIO:g}x)"
+            (met if mine[1] / rss <= RSS_RATIO else missed).append(line)
+    print()
+    for line in met:
+        print(f"- met: {line}")
+    for line in missed:
+        print(f"- MISSED: {line}")
+    if missed:
+        sys.exit(1)
 
 
 if __name__ == "__main__":
