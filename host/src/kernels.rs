@@ -117,9 +117,32 @@ impl Kernels for Dispatch {
     }
 }
 
+/// Clears the upper halves of this thread's vector registers (`vzeroupper`) on a CPU with AVX;
+/// nothing elsewhere.
+///
+/// faer's matrix kernels return with those halves in use, and until they are cleared every
+/// legacy-SSE instruction after them (all the portable code: these crates build for baseline
+/// x86-64) pays a state-transition penalty: AdamW over the published head's 68 M parameters
+/// took 0.117 s after a product against 0.025 s before any (AMD EPYC, AVX-512). The kernels
+/// here are compiled with their target features, so the compiler clears the state itself.
+/// `actionmap_infer::gemm::matmul` calls this after every product, on every thread.
+pub fn clear_upper_state() {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx") {
+        // SAFETY: the CPU has AVX, checked just above.
+        unsafe { x86::zero_upper() }
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use std::arch::x86_64::*;
+
+    /// `vzeroupper`.
+    #[target_feature(enable = "avx")]
+    pub unsafe fn zero_upper() {
+        _mm256_zeroupper()
+    }
 
     use actionmap_core::kernels::{exp_sum, exp_sums};
     use actionmap_core::math::{exp_fast, Lanes};

@@ -8,8 +8,27 @@
 //! ([`transpose_weights`]), and its products read them as [`Layout::Transposed`].
 
 use actionmap_core::spec::{Kind, Param, TensorEntry};
-use faer::linalg::matmul::matmul;
+use actionmap_host::kernels::clear_upper_state;
 use faer::{Accum, MatMut, MatRef, Par};
+
+/// `dst (+)= alpha lhs rhs` by faer, then the vector registers' upper halves cleared on every
+/// thread that may have run its kernels ([`clear_upper_state`]: without it the portable code
+/// after a product runs several times slower). Every product of the host crates goes through
+/// here.
+pub fn matmul(
+    dst: MatMut<'_, f32>,
+    beta: Accum,
+    lhs: MatRef<'_, f32>,
+    rhs: MatRef<'_, f32>,
+    alpha: f32,
+    par: Par,
+) {
+    faer::linalg::matmul::matmul(dst, beta, lhs, rhs, alpha, par);
+    clear_upper_state();
+    if matches!(par, Par::Rayon(_)) {
+        rayon::broadcast(|_| clear_upper_state());
+    }
+}
 
 /// How the Linear weights a forward pass reads are laid out.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -82,5 +101,41 @@ pub fn transpose_weights(tensors: &[TensorEntry], params: &mut [f32]) {
         // Column-major [out, in] is row-major [in, out]: faer's copy transposes (in blocks).
         MatMut::from_column_major_slice_mut(w, n_out, n_in)
             .copy_from(MatRef::from_row_major_slice(&tmp, n_out, n_in));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The wrapper is faer's product, sequential or on the pool, accumulating or not.
+    #[test]
+    fn matmul_is_faers_product() {
+        let a: Vec<f32> = (0..35).map(|i| (i as f32 * 0.37).sin()).collect(); // 5x7
+        let b: Vec<f32> = (0..28).map(|i| (i as f32 * 0.11).cos()).collect(); // 7x4
+        for par in [Par::Seq, Par::rayon(2)] {
+            for beta in [Accum::Replace, Accum::Add] {
+                let (mut got, mut want) = (vec![0.5f32; 20], vec![0.5f32; 20]);
+                let lhs = MatRef::from_row_major_slice(&a, 5, 7);
+                let rhs = MatRef::from_row_major_slice(&b, 7, 4);
+                matmul(
+                    MatMut::from_row_major_slice_mut(&mut got, 5, 4),
+                    beta,
+                    lhs,
+                    rhs,
+                    1.5,
+                    par,
+                );
+                faer::linalg::matmul::matmul(
+                    MatMut::from_row_major_slice_mut(&mut want, 5, 4),
+                    beta,
+                    lhs,
+                    rhs,
+                    1.5,
+                    Par::Seq,
+                );
+                assert_eq!(got, want);
+            }
+        }
     }
 }

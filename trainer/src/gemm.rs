@@ -1,7 +1,8 @@
 //! Row-major matrix products on faer, the one place the trainer multiplies matrices.
 
-use faer::linalg::matmul::matmul;
-use faer::{Accum, MatMut, MatRef, Par};
+use actionmap_infer::engine::rayon_par;
+use actionmap_infer::gemm::matmul;
+use faer::{Accum, MatMut, MatRef};
 
 /// A row-major `rows x cols` view of a slice, optionally transposed.
 #[derive(Clone, Copy)]
@@ -56,21 +57,13 @@ impl<'a> M<'a> {
     }
 }
 
-/// The parallelism the trainer's products use (set once from `--threads`).
-pub fn par() -> Par {
-    match rayon::current_num_threads() {
-        0 | 1 => Par::Seq,
-        n => Par::rayon(n),
-    }
-}
-
 /// `c (+)= a b` with `c` a row-major `[a.rows, b.cols]` slice; `add` accumulates.
 pub fn gemm(c: &mut [f32], a: M<'_>, b: M<'_>, add: bool) {
     let (av, bv) = (a.view(), b.view());
     let (m, n) = (av.nrows(), bv.ncols());
     let dst = MatMut::from_row_major_slice_mut(c, m, n);
     let beta = if add { Accum::Add } else { Accum::Replace };
-    matmul(dst, beta, av, bv, 1.0f32, par());
+    matmul(dst, beta, av, bv, 1.0f32, rayon_par());
 }
 
 #[cfg(test)]
