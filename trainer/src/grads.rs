@@ -27,10 +27,11 @@ use std::ops::Range;
 
 use crate::optim::{AdamW, Step};
 
-/// Elements of a weight's gradient formed at once by [`Apply`]: 16 MiB of f32, 4,096 rows of
-/// the published head's translation weight. Measured at that shape, 1 MiB tiles made the step
-/// 6-7 % slower than one full-size product (more, smaller products); 16 MiB is within 1-2 %.
-pub const TILE: usize = 1 << 22;
+/// Elements of a weight's gradient formed at once by [`Apply`]: 1 MiB of f32, 256 rows of the
+/// published head's translation weight, so a tile is still in cache when AdamW reads it. At
+/// that shape 1, 4 and 16 MiB tiles measured within 2 % of each other (0.575, 0.576 and
+/// 0.567 s a step, medians of 4 alternated runs); the smallest keeps the peak lowest.
+pub const TILE: usize = 1 << 18;
 
 /// A destination for the gradients of the payload's parameters, one range at a time.
 pub trait Grads {

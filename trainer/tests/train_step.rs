@@ -12,8 +12,8 @@ use actionmap_trainer::optim::AdamW;
 
 mod common;
 
-/// A head with a 32x32x16 translation grid behind a 520-wide branch: its output weight is
-/// 8,519,680 elements, three tiles.
+/// A head with a 32x32x16 translation grid behind a 40-wide branch: its output weight is
+/// 655,360 elements, three tiles.
 fn spec(kind: HeadKind, layout: ActionLayout, input: InputMode, input_norm: bool) -> HeadSpec {
     common::test_builder(kind, layout, 4)
         .trans_shape([32, 32, 16])
@@ -22,7 +22,7 @@ fn spec(kind: HeadKind, layout: ActionLayout, input: InputMode, input_norm: bool
         .input(input)
         .input_norm(input_norm)
         .input_dim(6)
-        .widths(12, 2, 520, 8)
+        .widths(12, 2, 40, 8)
         .build()
         .unwrap()
 }
