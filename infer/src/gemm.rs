@@ -11,10 +11,10 @@ use actionmap_core::spec::{Kind, Param, TensorEntry};
 use actionmap_host::kernels::clear_upper_state;
 use faer::{Accum, MatMut, MatRef, Par};
 
-/// `dst (+)= alpha lhs rhs` by faer, then the vector registers' upper halves cleared on every
-/// thread that may have run its kernels ([`clear_upper_state`]: without it the portable code
-/// after a product runs several times slower). Every product of the host crates goes through
-/// here.
+/// `dst (+)= alpha lhs rhs` by faer, then the vector registers' upper halves cleared
+/// ([`clear_upper_state`]: without it the portable code after a product can run several times
+/// slower) on the calling thread, and on every thread of the pool when the product ran there
+/// and was large. Every product of the host crates goes through here.
 pub fn matmul(
     dst: MatMut<'_, f32>,
     beta: Accum,
@@ -23,12 +23,19 @@ pub fn matmul(
     alpha: f32,
     par: Par,
 ) {
+    let macs = dst.nrows() * dst.ncols() * lhs.ncols();
     faer::linalg::matmul::matmul(dst, beta, lhs, rhs, alpha, par);
     clear_upper_state();
-    if matches!(par, Par::Rayon(_)) {
+    if matches!(par, Par::Rayon(_)) && macs >= BROADCAST_MACS {
         rayon::broadcast(|_| clear_upper_state());
     }
 }
+
+/// The smallest product (multiply-adds) after which [`matmul`] clears every pool thread, not
+/// only the caller: waking the pool costs about 10 us, which a served chunk's small products
+/// do not repay (`trainer serve`'s benchmark head measured 9 % slower with it), while a training
+/// step's AdamW ran 4.7x slower without it. 2^26 is about 0.2 ms of product on two cores.
+const BROADCAST_MACS: usize = 1 << 26;
 
 /// How the Linear weights a forward pass reads are laid out.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
