@@ -90,7 +90,14 @@ fn default_features() -> Result<PathBuf, TrainError> {
 fn run(cli: Cli) -> Result<(), CliError> {
     match cli.cmd {
         Cmd::Fit(a) => {
-            actionmap_trainer::threads::init(a.threads)?;
+            let t = actionmap_trainer::threads::init(a.threads)?;
+            if t.workers < t.splits {
+                eprintln!(
+                    "{} core(s) to run on, {} busy: training on {} thread(s), the products still \
+                     split {} ways (the weights of --threads {})",
+                    t.cores, t.busy, t.workers, t.splits, t.splits
+                );
+            }
             let path = match &a.features {
                 Some(p) => p.clone(),
                 None => {

@@ -9,7 +9,6 @@ use actionmap_core::spec::HeadKind;
 use actionmap_core::{ChunkLogits, Decoder, Head, HeadSpec, ABLATION};
 use actionmap_host::{tensors, Dataset};
 use actionmap_infer::decode::decode_slots;
-use actionmap_infer::engine::rayon_par;
 use actionmap_infer::gemm::Layout;
 use actionmap_infer::{forward, Dispatch, Workspace};
 use serde::Serialize;
@@ -17,6 +16,7 @@ use serde::Serialize;
 use crate::batch::gather;
 use crate::error::TrainError;
 use crate::model::{Cache, Model};
+use crate::threads;
 
 /// One decoder's errors.
 #[derive(Debug, Clone, Serialize)]
@@ -66,7 +66,7 @@ fn forward_rows(
     n: usize,
     ws: &mut Workspace,
 ) -> actionmap_core::Result<()> {
-    forward(head, Layout::Payload, features, n, ws, rayon_par())
+    forward(head, Layout::Payload, features, n, ws, threads::par())
 }
 
 /// Like [`predict`], with `keep_logits` also returning the raw outputs: translation, rotation

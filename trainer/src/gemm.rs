@@ -1,8 +1,9 @@
 //! Row-major matrix products on faer, the one place the trainer multiplies matrices.
 
-use actionmap_infer::engine::rayon_par;
 use actionmap_infer::gemm::matmul;
 use faer::{Accum, MatMut, MatRef};
+
+use crate::threads;
 
 /// A row-major `rows x cols` view of a slice, optionally transposed.
 #[derive(Clone, Copy)]
@@ -63,7 +64,7 @@ pub fn gemm(c: &mut [f32], a: M<'_>, b: M<'_>, add: bool) {
     let (m, n) = (av.nrows(), bv.ncols());
     let dst = MatMut::from_row_major_slice_mut(c, m, n);
     let beta = if add { Accum::Add } else { Accum::Replace };
-    matmul(dst, beta, av, bv, 1.0f32, rayon_par());
+    matmul(dst, beta, av, bv, 1.0f32, threads::par());
 }
 
 #[cfg(test)]
