@@ -6,11 +6,13 @@
 # and peak RSS against params + AdamW moments + activations + one gradient tile. Then the
 # training step against PyTorch at the published shape (input 512, trunk 1024, branches
 # 1024 / 512, 48x48x24 + 24^3, batch 64 x 8, 68 M parameters): `trainer`'s step (the throughput
-# example, no GEMM probe) and the package's PyTorch module (python/bench/train_torch.py, f32 and
-# bf16 autocast, 2 threads, fused AdamW; bf16 only on a CPU with bf16 instructions) alternate, one process each
-# per round, ROUNDS rounds; the table gives the medians over rounds of each round's median step,
-# the peak RSS, and the ratios. The same again while another process keeps one core busy (a
-# spinning python3).
+# example, no GEMM probe; products split over every core, run on those free at its start) and the
+# package's PyTorch module (python/bench/train_torch.py, f32 and bf16 autocast, 2 threads, fused
+# AdamW; bf16 only on a CPU with bf16 instructions; f32 on one thread as a reference) alternate,
+# one process each per round, ROUNDS rounds; the table gives the medians over rounds of each
+# round's median step, the peak RSS, and the ratios. The same again while another process keeps
+# one core busy (a spinning python3). Exits 1 if a target of issue #11 is missed
+# (python/bench/train_report.py).
 # Usage: bash bench/train.sh [steps]      ROUNDS=N (default 5)   TORCH=0 skips PyTorch
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -36,19 +38,21 @@ py=$PY_VENV/bin/python
 raw=$(mktemp)
 spin=
 trap 'rm -f "$raw"; [[ -n $spin ]] && kill "$spin" 2>/dev/null' EXIT
-# Side 0 is the trainer, 1 and 2 PyTorch f32 and bf16; each prints name, params, s / step, ...
+# Side 0 is the trainer, 1 and 2 PyTorch f32 and bf16, 3 PyTorch f32 on one thread (a reference,
+# not a target); each prints name, params, s / step, ...
 side() {
     case $1 in
         0) "$bin" published "$steps" --no-probe ;;
         1) "$py" python/bench/train_torch.py --dtype f32 --steps "$steps" ;;
         2) "$py" python/bench/train_torch.py --dtype bf16 --steps "$steps" ;;
+        3) "$py" python/bench/train_torch.py --dtype f32 --threads 1 --steps "$steps" ;;
     esac
 }
 # PyTorch emulates bf16 autocast on a CPU without bf16 instructions (minutes a step): that side
 # is skipped there, and the report leaves its rows out.
-sides=(0 1 2)
+sides=(0 1 2 3)
 if ! grep -qwE 'avx512_bf16|amx_bf16' /proc/cpuinfo; then
-    sides=(0 1)
+    sides=(0 1 3)
     echo "no avx512_bf16 / amx_bf16 on this CPU: the PyTorch bf16 autocast side is skipped" >&2
 fi
 for load in quiet loaded; do

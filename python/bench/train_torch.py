@@ -67,7 +67,9 @@ def main() -> None:
         if not torch.isfinite(loss):
             raise SystemExit(f"step {i}: loss {loss.item()} is not finite")
     params = sum(t.numel() for t in model.parameters())
-    print(f"torch {a.dtype}\t{params}\t{statistics.median(times):.4f}\t{peak_rss_mb():.0f}")
+    # Named by dtype, and by thread count where it is not the default two.
+    name = f"torch {a.dtype}" + ("" if a.threads == 2 else f" {a.threads}t")
+    print(f"{name}\t{params}\t{statistics.median(times):.4f}\t{peak_rss_mb():.0f}")
 
 
 if __name__ == "__main__":
