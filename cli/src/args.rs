@@ -133,7 +133,8 @@ pub struct FitArgs {
     pub val_fraction: Option<f64>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Worker threads (default: all cores).
+    /// Ways every product is split, which the weights depend on (default: all cores); the
+    /// threads that run them are as many, or fewer when other processes keep cores busy.
     #[arg(long)]
     pub threads: Option<usize>,
     /// Action layout, e.g. "xyz rpy g" (default: the file's metadata, else inferred from D).
