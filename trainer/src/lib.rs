@@ -19,7 +19,7 @@
 //! | [`eval`] | losses, per-axis errors, every decoder, predictions |
 //! | [`torch`] | the PyTorch `state_dict`, both ways |
 //! | [`plot`] | the loss curve and heatmap figures |
-//! | [`threads`] | the thread pool, the training thread one of its threads |
+//! | [`threads`] | the products' split, and the pool of free cores that runs them |
 //! | [`error`] | the one error type |
 
 pub mod batch;
