@@ -108,7 +108,12 @@ pub const CONFIDENCE_EXP: Exp = Exp::Fast;
 
 /// faer's parallelism over rayon's pool (one thread: sequential).
 pub fn rayon_par() -> Par {
-    match rayon::current_num_threads() {
+    split(rayon::current_num_threads())
+}
+
+/// faer's parallelism for products split `n` ways (0 or 1: sequential).
+pub fn split(n: usize) -> Par {
+    match n {
         0 | 1 => Par::Seq,
         n => Par::rayon(n),
     }

@@ -315,12 +315,7 @@ impl Model {
         let loss = self.output_grad(batch, cache)?;
         // Every gradient is written, never accumulated, so `grads` needs no zeroing pass.
         let mut sink = Keep::new(&self.params, grads);
-        Backward {
-            spec: &self.spec,
-            tensors: &self.tensors,
-            sink: &mut sink,
-        }
-        .run(cache);
+        Backward::run(&self.spec, &self.tensors, &mut sink, cache);
         Ok(loss)
     }
 
@@ -340,12 +335,7 @@ impl Model {
         let mut scratch = std::mem::take(&mut cache.scratch);
         let fixed = self.spec.fixed_params();
         let mut sink = Apply::new(&mut self.params, opt, lr, fixed, &mut scratch);
-        Backward {
-            spec: &self.spec,
-            tensors: &self.tensors,
-            sink: &mut sink,
-        }
-        .run(cache);
+        Backward::run(&self.spec, &self.tensors, &mut sink, cache);
         cache.scratch = scratch;
         Ok(loss)
     }
@@ -476,8 +466,18 @@ impl Backward<'_> {
         *find(self.tensors, param, kind)
     }
 
-    /// The backward pass from the output gradients in `cache` (after `output_grad`).
-    fn run(&mut self, cache: &mut Cache) {
+    /// The backward pass of the head `spec` (its `tensors`) from the output gradients in
+    /// `cache` (after `output_grad`), gradients into `sink`.
+    fn run(spec: &HeadSpec, tensors: &[TensorEntry], sink: &mut dyn Grads, cache: &mut Cache) {
+        Backward {
+            spec,
+            tensors,
+            sink,
+        }
+        .pass(cache);
+    }
+
+    fn pass(&mut self, cache: &mut Cache) {
         let s = self.spec;
         let (h, d) = (s.in_dim as usize, s.hidden as usize);
         let rows = cache.out.len() / d;

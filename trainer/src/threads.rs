@@ -22,6 +22,7 @@
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;
 
+use actionmap_infer::engine::{rayon_par, split};
 use faer::Par;
 
 /// The products' split set by [`init`]; 0 before it (the pool's size is used then).
@@ -68,13 +69,9 @@ pub fn init(threads: Option<usize>) -> Result<Threads, rayon::ThreadPoolBuildErr
 
 /// faer's parallelism for the trainer's products: the split [`init`] set, else the pool's size.
 pub fn par() -> Par {
-    let splits = match SPLITS.load(Ordering::Relaxed) {
-        0 => rayon::current_num_threads(),
-        n => n,
-    };
-    match splits {
-        0 | 1 => Par::Seq,
-        n => Par::rayon(n),
+    match SPLITS.load(Ordering::Relaxed) {
+        0 => rayon_par(),
+        n => split(n),
     }
 }
 
