@@ -59,13 +59,31 @@ impl<'a> M<'a> {
 }
 
 /// `c (+)= a b` with `c` a row-major `[a.rows, b.cols]` slice; `add` accumulates.
+///
+/// A product wider than [`PANEL`] columns runs as panels of at most that many: faer packs the
+/// operand it walks along those columns (an output layer's weight) into a buffer per thread
+/// that is never freed, as large as the L3 cache allows (32 MiB on a 32 MiB L3), and a narrower
+/// product packs less. Every element's sum is formed as before (the same depth blocks, in
+/// order), so the result is the same to the bit (tested below).
 pub fn gemm(c: &mut [f32], a: M<'_>, b: M<'_>, add: bool) {
     let (av, bv) = (a.view(), b.view());
     let (m, n) = (av.nrows(), bv.ncols());
-    let dst = MatMut::from_row_major_slice_mut(c, m, n);
+    let mut dst = MatMut::from_row_major_slice_mut(c, m, n);
     let beta = if add { Accum::Add } else { Accum::Replace };
-    matmul(dst, beta, av, bv, 1.0f32, threads::par());
+    let mut j = 0;
+    while j < n {
+        let w = PANEL.min(n - j);
+        let panel = dst.as_mut().subcols_mut(j, w);
+        matmul(panel, beta, av, bv.subcols(j, w), 1.0f32, threads::par());
+        j += w;
+    }
 }
+
+/// Widest product [`gemm`] runs in one go, in columns: at most 8 MiB of packed weight (faer's
+/// depth block is 512). At the published shape the training step's peak RSS went 980 -> 955 MiB
+/// and its time stayed (panels of 1,024 to 8,192 each ran at least as fast as one product, three
+/// alternated runs).
+const PANEL: usize = 4096;
 
 #[cfg(test)]
 mod tests {
@@ -110,6 +128,36 @@ mod tests {
         let mut want = vec![0.0; 9];
         gemm(&mut want, M::new(&sub, 4, 3).t(), M::new(&b, 4, 3), false);
         assert_eq!(c, want);
+    }
+
+    /// Panels or not, the same product to the bit: wide enough that faer, in one go, packs
+    /// the weight in its tall-matrix path (more rows than its L3 block of 16,384), deep enough
+    /// for three depth blocks, accumulating and not.
+    #[test]
+    fn panels_give_the_one_product_bit_for_bit() {
+        let (rows, depth, n) = (32, 1100, 4 * PANEL + 900);
+        let x: Vec<f32> = (0..rows * depth)
+            .map(|i| (i as f32 * 0.013).sin())
+            .collect();
+        let w: Vec<f32> = (0..n * depth).map(|i| (i as f32 * 0.007).cos()).collect();
+        for add in [false, true] {
+            let start: Vec<f32> = (0..rows * n).map(|i| (i % 7) as f32 * 0.25).collect();
+            let (mut got, mut want) = (start.clone(), start);
+            let (a, b) = (M::new(&x, rows, depth), M::new(&w, n, depth).t());
+            gemm(&mut got, a, b, add);
+            matmul(
+                MatMut::from_row_major_slice_mut(&mut want, rows, n),
+                if add { Accum::Add } else { Accum::Replace },
+                a.view(),
+                b.view(),
+                1.0,
+                threads::par(),
+            );
+            assert!(got
+                .iter()
+                .zip(&want)
+                .all(|(g, w)| g.to_bits() == w.to_bits()));
+        }
     }
 
     fn transpose(x: &[f32], r: usize, c: usize) -> Vec<f32> {
