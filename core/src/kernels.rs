@@ -1,11 +1,12 @@
-//! The two passes over every logit that dominate decoding and confidence, behind one trait.
+//! The passes over every logit that dominate decoding and confidence, behind one trait.
 //!
-//! A top-k decode is one pass computing every chunk's maximum (and proving every logit finite);
-//! a confidence is one pass summing exponentials. [`Portable`] is the core's own version of both,
-//! plain Rust that the compiler vectorizes for whatever target it builds (SSE2 on a baseline
-//! x86-64); a host may pass a version for its CPU instead (`actionmap-host` picks AVX2 or
-//! AVX-512 at run time), which must give the same results: the same maxima and verdict, and the
-//! same sums in the same lane order, so a decode or confidence through it is bit-identical.
+//! A top-k decode is one pass computing every chunk's maximum (and proving every logit finite),
+//! then a screen of its best chunks' blocks against the selection's bar; a confidence is one
+//! pass summing exponentials. [`Portable`] is the core's own version of each, plain Rust that
+//! the compiler vectorizes for whatever target it builds (SSE2 on a baseline x86-64); a host
+//! may pass a version for its CPU instead (`actionmap-host` picks AVX2 or AVX-512 at run time),
+//! which must give the same results: the same maxima and verdict, the same blocks, and the same
+//! sums in the same lane order, so a decode or confidence through it is bit-identical.
 //!
 //! ```
 //! use actionmap_core::kernels::{Kernels, Portable};
@@ -17,6 +18,9 @@
 //! let (mut acc, mut acc_z) = (Lanes::default(), Lanes::default());
 //! Portable.exp_fast_sums(&z, 3.0, &mut acc, &mut acc_z);
 //! assert!((acc.total() - (1.0 + (-2.0f32).exp() + (-5.0f32).exp() + (-2.5f32).exp())).abs() < 1e-6);
+//! let mut grid = [0.0f32; 40];
+//! grid[37] = 2.0;
+//! assert_eq!(Portable.blocks_reaching(&grid, 1.5), 0b100);
 //! ```
 
 use crate::math::{self, Lanes};
@@ -40,7 +44,17 @@ pub trait Kernels {
     /// [`Kernels::exp_fast_sums`]'s `acc` alone (the peak mass's normalizer, without the
     /// entropy's sum): the same lanes, to the bit.
     fn exp_fast_sum(&self, z: &[f32], m: f32, acc: &mut Lanes);
+
+    /// The blocks of [`SCREEN`] elements of `z` holding an element `>= bar`: bit `b` for
+    /// `z[SCREEN * b..]` (the last block may be shorter); `z` holds at most
+    /// [`SCREEN_BLOCKS`] blocks (the rest is not screened).
+    fn blocks_reaching(&self, z: &[f32], bar: f32) -> u64;
 }
+
+/// Elements per block of [`Kernels::blocks_reaching`]: one 512-bit vector.
+pub const SCREEN: usize = 16;
+/// Blocks [`Kernels::blocks_reaching`] screens at once: one bit each in a `u64`.
+pub const SCREEN_BLOCKS: usize = 64;
 
 /// The core's own kernels: portable Rust, the reference for every other implementation.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -63,6 +77,16 @@ impl Kernels for Portable {
 
     fn exp_fast_sum(&self, z: &[f32], m: f32, acc: &mut Lanes) {
         exp_sum(z, m, math::exp_fast, acc);
+    }
+
+    fn blocks_reaching(&self, z: &[f32], bar: f32) -> u64 {
+        z.chunks(SCREEN)
+            .take(SCREEN_BLOCKS)
+            .enumerate()
+            .fold(0, |mask, (b, block)| {
+                let hit = block.iter().fold(false, |hit, &x| hit | (x >= bar));
+                mask | (u64::from(hit) << b)
+            })
     }
 }
 

@@ -1,13 +1,14 @@
 //! Allocation-free top-k selection with a bounded worst case, and hard argmax.
 //!
 //! One streaming pass computes the maximum of every chunk of 256 (or more) logits and checks that
-//! all are finite (a [`Kernels`] pass, the host's CPU-specific one if it passes one). The k-th largest chunk maximum is a lower bound on the k-th largest logit, so
-//! only the chunks ranked in the top k by their maximum (ties: lower chunk first) can hold a
-//! winner, and no logit below that bound can. The chunks are ranked in one screened pass over
-//! their maxima (a selection for k > 32), then visited best first, into a k-element min-heap: a
-//! chunk is skipped as soon as its maximum cannot beat the heap's worst entry, and within a chunk
-//! the block of 16 holding its maximum goes first and every block of 16 that cannot beat the worst
-//! entry costs one vector comparison. The cost is one vectorized pass plus
+//! all are finite (a [`Kernels`] pass, the host's CPU-specific one if it passes one). The k-th
+//! largest chunk maximum is a lower bound on the k-th largest logit, so only the chunks ranked in
+//! the top k by their maximum (ties: lower chunk first) can hold a winner, and no logit below
+//! that bound can. The chunks are ranked in one screened pass over their maxima (a selection for
+//! k > 32), then visited best first, into a k-element min-heap: a chunk is skipped as soon as its
+//! maximum cannot beat the heap's worst entry, and within a chunk the block of 16 holding its
+//! maximum goes first, then the blocks that reach the heap's bar, found by one more kernel pass
+//! ([`Kernels::blocks_reaching`], a vector comparison per block). The cost is one vectorized pass plus
 //! `O(M k + k log k + k * chunk * log k)` for `M` chunks, whatever the ordering: ascending,
 //! descending and all-equal inputs cost about what random ones do (the decode benchmark,
 //! `bash bench/decode.sh`, measures it). Ties are broken by the lower index, so the selected set
@@ -26,7 +27,7 @@
 use core::cmp::Ordering;
 
 use crate::error::{Error, Result, What};
-use crate::kernels::{Kernels, Portable};
+use crate::kernels::{Kernels, Portable, SCREEN, SCREEN_BLOCKS};
 use crate::math;
 
 /// Default capacity of a [`TopK`]: the largest k of the paper's ablation is 1000.
@@ -37,7 +38,9 @@ pub const MAX_CHUNKS: usize = 4096;
 /// Shortest chunk: long enough that the maximum pass runs at full vector throughput.
 const MIN_CHUNK: usize = 256;
 /// Logits screened at once when a chunk is visited.
-const BLOCK: usize = 16;
+const BLOCK: usize = SCREEN;
+/// Logits of a chunk screened in one [`Kernels::blocks_reaching`] call.
+const SECTION: usize = SCREEN * SCREEN_BLOCKS;
 /// Largest k whose chunks are ranked by [`rank_streaming`] rather than a selection.
 const STREAM_RANK: usize = 32;
 
@@ -241,7 +244,7 @@ impl<const K: usize, const M: usize> TopK<K, M> {
                 let (mut p, mut spent) = (next, 0usize);
                 while p < kk && (p == next || spent < bins) {
                     let c = self.order.get(p).map_or(0, |&c| usize::from(c));
-                    spent = spent.saturating_add(self.visit(z, c, chunk, k, floor));
+                    spent = spent.saturating_add(self.visit(z, c, (chunk, k, floor), kernels));
                     p += 1;
                 }
                 let done = p >= kk;
@@ -326,10 +329,16 @@ impl<const K: usize, const M: usize> TopK<K, M> {
         })
     }
 
-    /// Offers chunk `c`'s logits that are >= `floor` to the heap, skipping the blocks of
-    /// [`BLOCK`] logits that cannot enter it; returns how many logits it screened (0 when the
-    /// chunk's maximum cannot enter).
-    fn visit(&mut self, z: &[f32], c: usize, chunk: usize, k: usize, floor: f32) -> usize {
+    /// Offers chunk `c`'s logits that are >= `floor` to the heap, screening its blocks of
+    /// [`BLOCK`] logits with `kernels` so that only those that can enter it are visited; returns
+    /// how many logits it screened (0 when the chunk's maximum cannot enter).
+    fn visit(
+        &mut self,
+        z: &[f32],
+        c: usize,
+        (chunk, k, floor): (usize, usize, f32),
+        kernels: &impl Kernels,
+    ) -> usize {
         let start = c * chunk;
         let head = Cand {
             value: self.chunk_max.get(c).copied().unwrap_or(f32::NEG_INFINITY),
@@ -340,41 +349,58 @@ impl<const K: usize, const M: usize> TopK<K, M> {
         }
         let end = (start + chunk).min(z.len());
         let logits = z.get(start..end).unwrap_or(&[]);
-        // Whole blocks, so that each screen is a fixed run of vector compares; only the last
-        // chunk of a grid whose size is not a multiple of 16 has a shorter tail.
-        let blocks = logits.chunks_exact(BLOCK);
-        let tail = blocks.remainder();
-        let tail_base = start + (logits.len() - tail.len());
-        // The block holding the chunk's maximum goes first: the heap then fills with the
-        // chunk's best logits whatever their order, and the other blocks mostly fail the screen.
-        let first = blocks.clone().position(|b| holds(b, head.value));
-        match first.and_then(|f| blocks.clone().nth(f).map(|b| (f, b))) {
-            Some((f, b)) => self.screen(b, start + f * BLOCK, k, floor),
-            None => self.screen(tail, tail_base, k, floor),
+        // While the heap fills, the block holding the chunk's maximum goes first: the heap then
+        // fills with the chunk's best logits whatever their order, and the other blocks mostly
+        // fail the screen. Once it is full, few logits of a chunk beat its worst entry, and the
+        // blocks go in order.
+        let sections = logits.chunks(SECTION);
+        let first = if self.len < k {
+            sections.clone().enumerate().find_map(|(s, section)| {
+                let hits = kernels.blocks_reaching(section, head.value);
+                (hits != 0).then(|| s * SCREEN_BLOCKS + hits.trailing_zeros() as usize)
+            })
+        } else {
+            None
+        };
+        if let Some(f) = first {
+            self.screen(logits, (start, f), k, floor);
         }
-        for (b, block) in blocks.enumerate() {
-            if Some(b) != first {
-                self.screen(block, start + b * BLOCK, k, floor);
+        for (s, section) in sections.enumerate() {
+            // The bar only rises as the heap takes logits, so a block below it now stays below.
+            let mut hits = kernels.blocks_reaching(section, self.bar(k, floor).0);
+            while hits != 0 {
+                let b = s * SCREEN_BLOCKS + hits.trailing_zeros() as usize;
+                hits &= hits - 1;
+                if Some(b) != first {
+                    self.screen(logits, (start, b), k, floor);
+                }
             }
-        }
-        if first.is_some() {
-            self.screen(tail, tail_base, k, floor);
         }
         logits.len()
     }
 
-    /// Offers a block (its first logit at `base`) if any of its logits can enter the heap:
-    /// while the heap fills, one >= `floor`; then one that ranks before the worst entry.
-    #[inline(always)]
-    fn screen(&mut self, block: &[f32], base: usize, k: usize, floor: f32) {
-        let (bar, bar_index) = if self.len == k {
+    /// What a logit must beat to enter the heap, as `(value, index)`: while the heap fills, be
+    /// >= `floor`; then rank before the worst entry.
+    fn bar(&self, k: usize, floor: f32) -> (f32, u32) {
+        if self.len == k {
             let w = self.worst();
             (w.value, w.index)
         } else {
             (floor, u32::MAX)
-        };
-        if beats(block, base, bar, bar_index) {
-            self.offer_all(block, base, k, floor);
+        }
+    }
+
+    /// Offers block `b` of a chunk's `logits` (the chunk's first logit at index `start`) if any
+    /// of its logits can enter the heap.
+    #[inline(always)]
+    fn screen(&mut self, logits: &[f32], (start, b): (usize, usize), k: usize, floor: f32) {
+        let from = b * BLOCK;
+        let block = logits
+            .get(from..(from + BLOCK).min(logits.len()))
+            .unwrap_or(&[]);
+        let (bar, bar_index) = self.bar(k, floor);
+        if beats(block, start + from, bar, bar_index) {
+            self.offer_all(block, start + from, k, floor);
         }
     }
 
@@ -459,7 +485,12 @@ fn rank_streaming(cm: &[f32], order: &mut [u16], kk: usize) {
     let n_blocks = cm.len().div_ceil(BLOCK);
     let (mut front, mut back) = (0, n_blocks);
     let mut len = 0usize;
-    let mut bar = none;
+    // Nothing below the bar can rank: at first a lower bound on the kk-th largest maximum, then
+    // the kk-th so far.
+    let mut bar = Cand {
+        value: lane_floor(cm, kk),
+        index: u32::MAX,
+    };
     while front < back {
         let b = if (front + n_blocks - back) % 2 == 0 {
             front += 1;
@@ -470,7 +501,7 @@ fn rank_streaming(cm: &[f32], order: &mut [u16], kk: usize) {
         };
         let base = b * BLOCK;
         let block = cm.get(base..(base + BLOCK).min(cm.len())).unwrap_or(&[]);
-        if len == kk && !beats(block, base, bar.value, bar.index) {
+        if !beats(block, base, bar.value, bar.index) {
             continue;
         }
         for (j, &value) in block.iter().enumerate() {
@@ -478,7 +509,7 @@ fn rank_streaming(cm: &[f32], order: &mut [u16], kk: usize) {
                 value,
                 index: (base + j) as u32,
             };
-            if len == kk && !better(cand, bar) {
+            if !better(cand, bar) {
                 continue;
             }
             let mut p = len.min(kk.saturating_sub(1));
@@ -505,10 +536,22 @@ fn rank_streaming(cm: &[f32], order: &mut [u16], kk: usize) {
     }
 }
 
-/// Whether `value` is in `block` (one branch-free, vectorized pass).
-#[inline(always)]
-fn holds(block: &[f32], value: f32) -> bool {
-    block.iter().fold(false, |hit, &x| hit | (x == value))
+/// A lower bound on the `kk`-th largest of `cm` (minus infinity for `kk` > [`BLOCK`]): the
+/// `kk`-th largest of its lanes' maxima, lane `l` holding every `cm[BLOCK * b + l]`. Those are
+/// `kk` distinct elements at least that large; on random maxima few others reach it, so the
+/// ranking inserts about `kk` of them, not `kk ln(M / kk)`.
+fn lane_floor(cm: &[f32], kk: usize) -> f32 {
+    let mut lanes = [f32::NEG_INFINITY; BLOCK];
+    for block in cm.chunks(BLOCK) {
+        for (l, &x) in lanes.iter_mut().zip(block) {
+            *l = if x > *l { x } else { *l };
+        }
+    }
+    lanes
+        .iter()
+        .copied()
+        .filter(|&v| lanes.iter().filter(|&&w| w >= v).count() >= kk)
+        .fold(f32::NEG_INFINITY, |a, v| if v > a { v } else { a })
 }
 
 /// Whether any of `values`, the first at index `base`, ranks before `(bar, bar_index)`: is

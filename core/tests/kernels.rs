@@ -1,6 +1,7 @@
 #![allow(clippy::indexing_slicing)]
 //! The portable kernels against their definitions written out element by element: the chunk
-//! maxima are each piece's largest element, and the exponential sums add element `i` to lane
+//! maxima are each piece's largest element, the screened blocks those holding an element at or
+//! above the bar, and the exponential sums add element `i` to lane
 //! `i % 8` in order (the contract every CPU-specific kernel is pinned to), bit for bit.
 
 use actionmap_core::kernels::{Kernels, Portable};
@@ -66,4 +67,23 @@ fn chunk_maxima_are_each_pieces_largest_element() {
             .collect();
         assert_eq!(got, want, "chunk {chunk}");
     }
+}
+
+#[test]
+fn blocks_reaching_are_the_blocks_holding_an_element_at_or_above_the_bar() {
+    let mut rng = Rng::new(10);
+    for n in [0, 5, 16, 100, 1024, 1030, 2000] {
+        let z: Vec<f32> = (0..n).map(|_| rng.normal()).collect();
+        for bar in [-0.5, 0.0, 1.0, 2.5] {
+            let want = z
+                .chunks(16)
+                .take(64)
+                .enumerate()
+                .filter(|(_, b)| b.iter().any(|&x| x >= bar))
+                .fold(0u64, |m, (i, _)| m | 1 << i);
+            assert_eq!(Portable.blocks_reaching(&z, bar), want, "n {n}, bar {bar}");
+        }
+    }
+    // A tie with the bar counts.
+    assert_eq!(Portable.blocks_reaching(&[0.0, 1.0, 0.0], 1.0), 1);
 }

@@ -3,7 +3,9 @@
 //! [`Dispatch::detect`] picks AVX-512, AVX2 or the core's portable kernels. The chunk maxima are
 //! written with `std::arch` intrinsics (four independent `max` and four `add` chains, full-width
 //! vectors: the portable code runs on 128-bit vectors, and LLVM, left to widen it, merges the
-//! chains into one and waits on its latency). The confidence's sums are the core's own
+//! chains into one and waits on its latency; the AVX-512 pass also prefetches 4 KiB ahead), and
+//! so is the screen of a chunk's blocks against the selection's bar (one compare per block of
+//! 16). The confidence's sums are the core's own
 //! [`actionmap_core::kernels::exp_sums`] compiled for the wider vectors, so they are the same
 //! operations in the same lane order. Either way the results equal the portable kernels', bit
 //! for bit (`host/tests/kernels.rs`). The policy server and `trainer` use them through
@@ -115,6 +117,18 @@ impl Kernels for Dispatch {
             _ => Portable.exp_fast_sum(z, m, acc),
         }
     }
+
+    fn blocks_reaching(&self, z: &[f32], bar: f32) -> u64 {
+        match self.checked() {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `checked` keeps AVX-512 only where the CPU has it.
+            Dispatch::Avx512 => unsafe { x86::blocks_reaching_avx512(z, bar) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above, for AVX2.
+            Dispatch::Avx2 => unsafe { x86::blocks_reaching_avx2(z, bar) },
+            _ => Portable.blocks_reaching(z, bar),
+        }
+    }
 }
 
 /// Clears the upper halves of this thread's vector registers (`vzeroupper`) on a CPU with AVX;
@@ -144,8 +158,14 @@ mod x86 {
         _mm256_zeroupper()
     }
 
-    use actionmap_core::kernels::{exp_sum, exp_sums};
+    use actionmap_core::kernels::{exp_sum, exp_sums, SCREEN, SCREEN_BLOCKS};
     use actionmap_core::math::{exp_fast, Lanes};
+
+    /// How far ahead (floats) the AVX-512 maxima pass asks for the logits it reads next: 4 KiB.
+    /// An 8-slot chunk (2.2 MB) streams from L3, and the hardware prefetcher alone left the pass
+    /// 5-10 % slower (1 KiB and 8 KiB measured about alike; prefetching the next slot's logits
+    /// in a burst after a pass made the chunk slower).
+    const PF: usize = 1024;
 
     /// The maximum of a tail too short for a vector (NaNs skipped, as the vectors do), and
     /// whether it is all finite.
@@ -160,7 +180,7 @@ mod x86 {
 
     /// Chunk maxima on 512-bit vectors: per chunk four `max` chains; the finiteness probe, four
     /// running sums over all chunks, is finite whenever every element is (else a plain scan
-    /// decides, as in the portable kernel).
+    /// decides, as in the portable kernel). Prefetches [`PF`] floats ahead.
     #[target_feature(enable = "avx512f")]
     pub(super) fn chunk_maxima_avx512(z: &[f32], chunk: usize, maxima: &mut [f32]) -> bool {
         let mut sums = [_mm512_setzero_ps(); 4];
@@ -170,6 +190,10 @@ mod x86 {
             let quads = c.chunks_exact(64);
             let rest = quads.remainder();
             for q in quads {
+                // A hint, never a load: no address it names needs to be valid.
+                for j in 0..4 {
+                    _mm_prefetch::<_MM_HINT_T0>(q.as_ptr().wrapping_add(PF + 16 * j) as *const i8);
+                }
                 for (j, (m, s)) in mx.iter_mut().zip(sums.iter_mut()).enumerate() {
                     // SAFETY: `q` holds 64 floats, so 16 from 16 * j are in bounds.
                     let x = unsafe { _mm512_loadu_ps(q.as_ptr().add(16 * j)) };
@@ -244,6 +268,54 @@ mod x86 {
         let probe = _mm256_sub_ps(s, s);
         let ok = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_EQ_OQ>(probe, _mm256_setzero_ps()));
         finite && (ok == 0xff || z.iter().all(|x| x.is_finite()))
+    }
+
+    /// The blocks of 16 holding an element `>= bar`: one compare per block on 512-bit vectors.
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn blocks_reaching_avx512(z: &[f32], bar: f32) -> u64 {
+        let b = _mm512_set1_ps(bar);
+        let blocks = z.chunks_exact(SCREEN);
+        let tail = blocks.remainder();
+        let mut mask = 0u64;
+        for (i, v) in blocks.take(SCREEN_BLOCKS).enumerate() {
+            // SAFETY: `v` holds 16 floats.
+            let x = unsafe { _mm512_loadu_ps(v.as_ptr()) };
+            let hit = _mm512_cmp_ps_mask::<_CMP_GE_OQ>(x, b) != 0;
+            mask |= u64::from(hit) << i;
+        }
+        mask | tail_reaching(z, tail, bar)
+    }
+
+    /// [`blocks_reaching_avx512`] on 256-bit vectors, two compares per block.
+    #[target_feature(enable = "avx2")]
+    pub(super) fn blocks_reaching_avx2(z: &[f32], bar: f32) -> u64 {
+        let b = _mm256_set1_ps(bar);
+        let blocks = z.chunks_exact(SCREEN);
+        let tail = blocks.remainder();
+        let mut mask = 0u64;
+        for (i, v) in blocks.take(SCREEN_BLOCKS).enumerate() {
+            // SAFETY: `v` holds 16 floats, so 8 from 8 are in bounds.
+            let (lo, hi) = unsafe {
+                (
+                    _mm256_loadu_ps(v.as_ptr()),
+                    _mm256_loadu_ps(v.as_ptr().add(8)),
+                )
+            };
+            let ge = _mm256_or_ps(
+                _mm256_cmp_ps::<_CMP_GE_OQ>(lo, b),
+                _mm256_cmp_ps::<_CMP_GE_OQ>(hi, b),
+            );
+            mask |= u64::from(_mm256_movemask_ps(ge) != 0) << i;
+        }
+        mask | tail_reaching(z, tail, bar)
+    }
+
+    /// The bit of the short block `tail` ending `z`, when it holds an element `>= bar` and is
+    /// within the screened blocks.
+    fn tail_reaching(z: &[f32], tail: &[f32], bar: f32) -> u64 {
+        let b = z.len() / SCREEN;
+        let hit = b < SCREEN_BLOCKS && tail.iter().any(|&x| x >= bar);
+        u64::from(hit) << b.min(SCREEN_BLOCKS - 1)
     }
 
     /// The core's sums of fast exponentials, compiled for AVX-512.

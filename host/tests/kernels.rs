@@ -1,6 +1,6 @@
 #![allow(clippy::unwrap_used, clippy::indexing_slicing)]
 //! Every kernel set this CPU runs (AVX-512, AVX2) against the core's portable kernels: the same
-//! chunk maxima and finiteness verdict, bit-identical sums (both, and the normalizer alone), and
+//! chunk maxima and finiteness verdict, the same screened blocks, bit-identical sums (both, and the normalizer alone), and
 //! so bit-identical decodes and confidences at the LIBERO grid in every ordering.
 
 use actionmap_core::kernels::{Kernels, Portable};
@@ -54,6 +54,34 @@ fn chunk_maxima_and_verdicts_match_the_portable_kernel() {
                         let mut m = vec![0.0; y.len().div_ceil(256)];
                         assert!(!k.chunk_maxima(&y, 256, &mut m), "{k:?} {bad} at {at}");
                     }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn blocks_reaching_match_the_portable_kernel() {
+    let mut rng = Rng::new(3);
+    for k in Dispatch::available() {
+        for z in inputs(&mut rng) {
+            let m = z.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
+            // Bars at, above and below the maximum, at an element (ties count), and beyond.
+            let some = z.get(z.len() / 3).copied().unwrap_or(0.0);
+            for bar in [m, m + 1.0, m - 2.0, some, f32::NEG_INFINITY, f32::INFINITY] {
+                // Every length: tails, exactly 64 blocks, and more than 64 (not screened).
+                for len in [
+                    z.len(),
+                    z.len().min(1024),
+                    z.len().min(1023),
+                    z.len().min(1040),
+                ] {
+                    let z = &z[..len];
+                    assert_eq!(
+                        k.blocks_reaching(z, bar),
+                        Portable.blocks_reaching(z, bar),
+                        "{k:?}, n {len}, bar {bar}"
+                    );
                 }
             }
         }
