@@ -49,6 +49,14 @@ pub trait Kernels {
     /// `z[SCREEN * b..]` (the last block may be shorter); `z` holds at most
     /// [`SCREEN_BLOCKS`] blocks (the rest is not screened).
     fn blocks_reaching(&self, z: &[f32], bar: f32) -> u64;
+
+    /// Whether [`Kernels::blocks_reaching`] compares a block in about one instruction (wide
+    /// vectors), so that a top-k visit screens a chunk's blocks in one call; otherwise (the
+    /// portable kernels on an MCU, a compare per element) it screens each block as it comes,
+    /// against the bar as it rises, and stops early. The selection is the same either way.
+    fn screens_at_once(&self) -> bool {
+        false
+    }
 }
 
 /// Elements per block of [`Kernels::blocks_reaching`]: one 512-bit vector.

@@ -330,8 +330,9 @@ impl<const K: usize, const M: usize> TopK<K, M> {
     }
 
     /// Offers chunk `c`'s logits that are >= `floor` to the heap, screening its blocks of
-    /// [`BLOCK`] logits with `kernels` so that only those that can enter it are visited; returns
-    /// how many logits it screened (0 when the chunk's maximum cannot enter).
+    /// [`BLOCK`] logits so that only those that can enter it are visited (in one kernel pass
+    /// when `kernels` screen at once); returns how many logits it screened (0 when the chunk's
+    /// maximum cannot enter).
     fn visit(
         &mut self,
         z: &[f32],
@@ -349,21 +350,61 @@ impl<const K: usize, const M: usize> TopK<K, M> {
         }
         let end = (start + chunk).min(z.len());
         let logits = z.get(start..end).unwrap_or(&[]);
-        // While the heap fills, the block holding the chunk's maximum goes first: the heap then
-        // fills with the chunk's best logits whatever their order, and the other blocks mostly
-        // fail the screen. Once it is full, few logits of a chunk beat its worst entry, and the
-        // blocks go in order.
+        if kernels.screens_at_once() {
+            self.visit_screened(logits, start, head.value, (k, floor), kernels);
+        } else {
+            self.visit_blocks(logits, start, head.value, k, floor);
+        }
+        logits.len()
+    }
+
+    /// [`TopK::visit`] block by block: the block holding the chunk's maximum `max` first (the
+    /// heap then fills with the chunk's best logits whatever their order, and the other blocks
+    /// mostly fail the screen), then the others in order, each screened against the bar as it
+    /// stands, most for one vector comparison.
+    fn visit_blocks(&mut self, logits: &[f32], start: usize, max: f32, k: usize, floor: f32) {
+        // Whole blocks, so that each screen is a fixed run of vector compares; only the last
+        // chunk of a grid whose size is not a multiple of 16 has a shorter tail.
+        let blocks = logits.chunks_exact(BLOCK);
+        let tail = blocks.remainder();
+        let tail_base = start + (logits.len() - tail.len());
+        let first = blocks.clone().position(|b| holds(b, max));
+        match first.and_then(|f| blocks.clone().nth(f).map(|b| (f, b))) {
+            Some((f, b)) => self.screen(b, start + f * BLOCK, k, floor),
+            None => self.screen(tail, tail_base, k, floor),
+        }
+        for (b, block) in blocks.enumerate() {
+            if Some(b) != first {
+                self.screen(block, start + b * BLOCK, k, floor);
+            }
+        }
+        if first.is_some() {
+            self.screen(tail, tail_base, k, floor);
+        }
+    }
+
+    /// [`TopK::visit`] with the blocks that reach the bar found by one kernel pass per
+    /// [`SECTION`]. While the heap fills, the block holding the chunk's maximum `max` goes first;
+    /// once it is full, few logits of a chunk beat its worst entry, and the blocks go in order.
+    fn visit_screened(
+        &mut self,
+        logits: &[f32],
+        start: usize,
+        max: f32,
+        (k, floor): (usize, f32),
+        kernels: &impl Kernels,
+    ) {
         let sections = logits.chunks(SECTION);
         let first = if self.len < k {
             sections.clone().enumerate().find_map(|(s, section)| {
-                let hits = kernels.blocks_reaching(section, head.value);
+                let hits = kernels.blocks_reaching(section, max);
                 (hits != 0).then(|| s * SCREEN_BLOCKS + hits.trailing_zeros() as usize)
             })
         } else {
             None
         };
         if let Some(f) = first {
-            self.screen(logits, (start, f), k, floor);
+            self.screen_at(logits, start, f, k, floor);
         }
         for (s, section) in sections.enumerate() {
             // The bar only rises as the heap takes logits, so a block below it now stays below.
@@ -372,11 +413,22 @@ impl<const K: usize, const M: usize> TopK<K, M> {
                 let b = s * SCREEN_BLOCKS + hits.trailing_zeros() as usize;
                 hits &= hits - 1;
                 if Some(b) != first {
-                    self.screen(logits, (start, b), k, floor);
+                    self.screen_at(logits, start, b, k, floor);
                 }
             }
         }
-        logits.len()
+    }
+
+    /// [`TopK::screen`] of block `b` of a chunk's `logits` (the chunk's first logit at index
+    /// `start`): a whole block as a fixed run of compares, a grid's short tail as it is.
+    #[inline(always)]
+    fn screen_at(&mut self, logits: &[f32], start: usize, b: usize, k: usize, floor: f32) {
+        let from = b * BLOCK;
+        let rest = logits.get(from..).unwrap_or(&[]);
+        match rest.first_chunk::<BLOCK>() {
+            Some(block) => self.screen(block, start + from, k, floor),
+            None => self.screen(rest, start + from, k, floor),
+        }
     }
 
     /// What a logit must beat to enter the heap, as `(value, index)`: while the heap fills, be
@@ -390,17 +442,12 @@ impl<const K: usize, const M: usize> TopK<K, M> {
         }
     }
 
-    /// Offers block `b` of a chunk's `logits` (the chunk's first logit at index `start`) if any
-    /// of its logits can enter the heap.
+    /// Offers a block (its first logit at `base`) if any of its logits can enter the heap.
     #[inline(always)]
-    fn screen(&mut self, logits: &[f32], (start, b): (usize, usize), k: usize, floor: f32) {
-        let from = b * BLOCK;
-        let block = logits
-            .get(from..(from + BLOCK).min(logits.len()))
-            .unwrap_or(&[]);
+    fn screen(&mut self, block: &[f32], base: usize, k: usize, floor: f32) {
         let (bar, bar_index) = self.bar(k, floor);
-        if beats(block, start + from, bar, bar_index) {
-            self.offer_all(block, start + from, k, floor);
+        if beats(block, base, bar, bar_index) {
+            self.offer_all(block, base, k, floor);
         }
     }
 
@@ -534,6 +581,12 @@ fn rank_streaming(cm: &[f32], order: &mut [u16], kk: usize) {
     for (o, r) in order.iter_mut().zip(ranked.iter()) {
         *o = r.index as u16;
     }
+}
+
+/// Whether `value` is in `block` (one branch-free, vectorized pass).
+#[inline(always)]
+fn holds(block: &[f32], value: f32) -> bool {
+    block.iter().fold(false, |hit, &x| hit | (x == value))
 }
 
 /// A lower bound on the `kk`-th largest of `cm` (minus infinity for `kk` > [`BLOCK`]): the

@@ -118,6 +118,10 @@ impl Kernels for Dispatch {
         }
     }
 
+    fn screens_at_once(&self) -> bool {
+        self.checked() != Dispatch::Portable
+    }
+
     fn blocks_reaching(&self, z: &[f32], bar: f32) -> u64 {
         match self.checked() {
             #[cfg(target_arch = "x86_64")]
