@@ -358,34 +358,39 @@ impl<const K: usize, const M: usize> TopK<K, M> {
         logits.len()
     }
 
-    /// [`TopK::visit`] block by block: the block holding the chunk's maximum `max` first (the
-    /// heap then fills with the chunk's best logits whatever their order, and the other blocks
-    /// mostly fail the screen), then the others in order, each screened against the bar as it
-    /// stands, most for one vector comparison.
+    /// [`TopK::visit`] block by block, each screened against the bar as it stands, most for one
+    /// vector comparison: while the heap fills, the block holding the chunk's maximum `max`
+    /// first (the heap then fills with the chunk's best logits whatever their order, and the
+    /// other blocks mostly fail the screen); once it is full, few logits of a chunk beat its
+    /// worst entry, and the blocks go in order.
     fn visit_blocks(&mut self, logits: &[f32], start: usize, max: f32, k: usize, floor: f32) {
         // Whole blocks, so that each screen is a fixed run of vector compares; only the last
-        // chunk of a grid whose size is not a multiple of 16 has a shorter tail.
+        // chunk of a grid whose size is not a multiple of 16 has a shorter tail, block `whole`.
         let blocks = logits.chunks_exact(BLOCK);
-        let tail = blocks.remainder();
-        let tail_base = start + (logits.len() - tail.len());
-        let first = blocks.clone().position(|b| holds(b, max));
-        match first.and_then(|f| blocks.clone().nth(f).map(|b| (f, b))) {
-            Some((f, b)) => self.screen(b, start + f * BLOCK, k, floor),
-            None => self.screen(tail, tail_base, k, floor),
+        let (tail, whole) = (blocks.remainder(), blocks.len());
+        let tail_base = start + whole * BLOCK;
+        let first = (self.len < k).then(|| {
+            let f = blocks.clone().position(|b| holds(b, max));
+            f.unwrap_or(whole)
+        });
+        match first.map(|f| (f, blocks.clone().nth(f))) {
+            Some((f, Some(b))) => self.screen(b, start + f * BLOCK, k, floor),
+            Some((_, None)) => self.screen(tail, tail_base, k, floor),
+            None => {}
         }
         for (b, block) in blocks.enumerate() {
             if Some(b) != first {
                 self.screen(block, start + b * BLOCK, k, floor);
             }
         }
-        if first.is_some() {
+        if first != Some(whole) {
             self.screen(tail, tail_base, k, floor);
         }
     }
 
     /// [`TopK::visit`] with the blocks that reach the bar found by one kernel pass per
-    /// [`SECTION`]. While the heap fills, the block holding the chunk's maximum `max` goes first;
-    /// once it is full, few logits of a chunk beat its worst entry, and the blocks go in order.
+    /// [`SECTION`]: the blocks [`TopK::visit_blocks`] offers, in its order (a block it offers
+    /// reaches the bar as it stood when the section began), so the same heap.
     fn visit_screened(
         &mut self,
         logits: &[f32],

@@ -163,3 +163,58 @@ fn decodes_and_confidences_at_the_libero_grid_are_bit_identical() {
         }
     }
 }
+
+/// The selection through each kernel set's screen (one pass per section of a visited chunk)
+/// equals the portable one's (block by block), with chunks of one section and, in a chunk table
+/// too small for the grid (chunks of 8,192), of several; every ordering and noise.
+#[test]
+fn selections_through_the_screen_match_the_portable_kernel() {
+    let spec = HeadSpec::builder(HeadKind::Heatmap, ActionLayout::XYZ_RPY_G)
+        .trans_shape([48, 48, 24])
+        .build()
+        .unwrap();
+    let mut rng = Rng::new(4);
+    let mut z = vec![0.0; spec.trans_bins()];
+    let mut wide = Box::new(TopK::<1024, 4096>::new());
+    let mut narrow = TopK::<64, 8>::new();
+    for case in 0..=Order::ALL.len() {
+        match Order::ALL.get(case) {
+            Some(&o) => ordered_logits(&spec.trans_grid, o, &mut rng, &mut z).unwrap(),
+            None => z.iter_mut().for_each(|v| *v = rng.normal()),
+        }
+        for k in [1, 10, 16, 33, 64] {
+            for kern in Dispatch::available() {
+                let want = portable_selection(&mut narrow, &z, k);
+                let got: Vec<u32> = narrow
+                    .select_with(&z, k, &kern)
+                    .unwrap()
+                    .iter()
+                    .map(|c| c.index)
+                    .collect();
+                assert_eq!(sorted(got), want, "M = 8, k {k}, {kern:?}, case {case}");
+                let want = portable_selection(&mut *wide, &z, k);
+                let got: Vec<u32> = wide
+                    .select_with(&z, k, &kern)
+                    .unwrap()
+                    .iter()
+                    .map(|c| c.index)
+                    .collect();
+                assert_eq!(sorted(got), want, "k {k}, {kern:?}, case {case}");
+            }
+        }
+    }
+}
+
+/// The portable kernels' selection of the `k` largest of `z`, as sorted indices.
+fn portable_selection<const K: usize, const M: usize>(
+    top: &mut TopK<K, M>,
+    z: &[f32],
+    k: usize,
+) -> Vec<u32> {
+    sorted(top.select(z, k).unwrap().iter().map(|c| c.index).collect())
+}
+
+fn sorted(mut v: Vec<u32>) -> Vec<u32> {
+    v.sort_unstable();
+    v
+}
