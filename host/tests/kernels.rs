@@ -165,8 +165,9 @@ fn decodes_and_confidences_at_the_libero_grid_are_bit_identical() {
 }
 
 /// The selection through each kernel set's screen (one pass per section of a visited chunk)
-/// equals the portable one's (block by block), with chunks of one section and, in a chunk table
-/// too small for the grid (chunks of 8,192), of several; every ordering and noise.
+/// is the portable one's (block by block), entry for entry in the same heap order (the decodes
+/// sum in that order), with chunks of one section and, in a chunk table too small for the grid
+/// (chunks of 8,192), of several; every ordering and noise.
 #[test]
 fn selections_through_the_screen_match_the_portable_kernel() {
     let spec = HeadSpec::builder(HeadKind::Heatmap, ActionLayout::XYZ_RPY_G)
@@ -184,37 +185,23 @@ fn selections_through_the_screen_match_the_portable_kernel() {
         }
         for k in [1, 10, 16, 33, 64] {
             for kern in Dispatch::available() {
-                let want = portable_selection(&mut narrow, &z, k);
-                let got: Vec<u32> = narrow
-                    .select_with(&z, k, &kern)
-                    .unwrap()
-                    .iter()
-                    .map(|c| c.index)
-                    .collect();
-                assert_eq!(sorted(got), want, "M = 8, k {k}, {kern:?}, case {case}");
-                let want = portable_selection(&mut *wide, &z, k);
-                let got: Vec<u32> = wide
-                    .select_with(&z, k, &kern)
-                    .unwrap()
-                    .iter()
-                    .map(|c| c.index)
-                    .collect();
-                assert_eq!(sorted(got), want, "k {k}, {kern:?}, case {case}");
+                let what = format!("k {k}, {kern:?}, case {case}");
+                let want = selection(&mut narrow, &z, k, &Portable);
+                assert_eq!(selection(&mut narrow, &z, k, &kern), want, "M = 8, {what}");
+                let want = selection(&mut *wide, &z, k, &Portable);
+                assert_eq!(selection(&mut *wide, &z, k, &kern), want, "{what}");
             }
         }
     }
 }
 
-/// The portable kernels' selection of the `k` largest of `z`, as sorted indices.
-fn portable_selection<const K: usize, const M: usize>(
+/// The `k` largest of `z` through `kernels`, as the heap holds them: (index, value bits).
+fn selection<const K: usize, const M: usize>(
     top: &mut TopK<K, M>,
     z: &[f32],
     k: usize,
-) -> Vec<u32> {
-    sorted(top.select(z, k).unwrap().iter().map(|c| c.index).collect())
-}
-
-fn sorted(mut v: Vec<u32>) -> Vec<u32> {
-    v.sort_unstable();
-    v
+    kernels: &impl Kernels,
+) -> Vec<(u32, u32)> {
+    let sel = top.select_with(z, k, kernels).unwrap();
+    sel.iter().map(|c| (c.index, c.value.to_bits())).collect()
 }
