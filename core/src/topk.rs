@@ -4,15 +4,16 @@
 //! all are finite (a [`Kernels`] pass, the host's CPU-specific one if it passes one). The k-th
 //! largest chunk maximum is a lower bound on the k-th largest logit, so only the chunks ranked in
 //! the top k by their maximum (ties: lower chunk first) can hold a winner, and no logit below
-//! that bound can. The chunks are ranked in one screened pass over their maxima (a selection for
-//! k > 32), then visited best first, into a k-element min-heap: a chunk is skipped as soon as its
-//! maximum cannot beat the heap's worst entry, and within a chunk the block of 16 holding its
-//! maximum goes first, then the blocks that reach the heap's bar, found by one more kernel pass
-//! ([`Kernels::blocks_reaching`], a vector comparison per block). The cost is one vectorized pass plus
-//! `O(M k + k log k + k * chunk * log k)` for `M` chunks, whatever the ordering: ascending,
-//! descending and all-equal inputs cost about what random ones do (the decode benchmark,
-//! `bash bench/decode.sh`, measures it). Ties are broken by the lower index, so the selected set
-//! is that of a stable descending sort.
+//! that bound can. The chunks are ranked in one screened pass over their maxima, started from a
+//! bound on the k-th of them (a selection for k > 32), then visited best first, into a k-element
+//! min-heap: a chunk is skipped as soon as its maximum cannot beat the heap's worst entry; within
+//! a chunk, while the heap fills, the block of 16 holding its maximum goes first, and every block
+//! that cannot beat the heap's bar costs one vector comparison (on the host, one kernel pass
+//! finds them for the whole chunk: [`Kernels::blocks_reaching`]). The cost is one vectorized
+//! pass plus `O(M k + k log k + k * chunk * log k)` for `M` chunks, whatever the ordering:
+//! ascending, descending and all-equal inputs cost about what random ones do (the decode
+//! benchmark, `bash bench/decode.sh`, measures it). Ties are broken by the lower index, so the
+//! selected set is that of a stable descending sort.
 //!
 //! ```
 //! use actionmap_core::topk::{argmax, TopK};
