@@ -278,26 +278,18 @@ mod x86 {
     #[target_feature(enable = "avx512f")]
     pub(super) fn blocks_reaching_avx512(z: &[f32], bar: f32) -> u64 {
         let b = _mm512_set1_ps(bar);
-        let blocks = z.chunks_exact(SCREEN);
-        let tail = blocks.remainder();
-        let mut mask = 0u64;
-        for (i, v) in blocks.take(SCREEN_BLOCKS).enumerate() {
+        reaching(z, bar, |v| {
             // SAFETY: `v` holds 16 floats.
             let x = unsafe { _mm512_loadu_ps(v.as_ptr()) };
-            let hit = _mm512_cmp_ps_mask::<_CMP_GE_OQ>(x, b) != 0;
-            mask |= u64::from(hit) << i;
-        }
-        mask | tail_reaching(z, tail, bar)
+            _mm512_cmp_ps_mask::<_CMP_GE_OQ>(x, b) != 0
+        })
     }
 
     /// [`blocks_reaching_avx512`] on 256-bit vectors, two compares per block.
     #[target_feature(enable = "avx2")]
     pub(super) fn blocks_reaching_avx2(z: &[f32], bar: f32) -> u64 {
         let b = _mm256_set1_ps(bar);
-        let blocks = z.chunks_exact(SCREEN);
-        let tail = blocks.remainder();
-        let mut mask = 0u64;
-        for (i, v) in blocks.take(SCREEN_BLOCKS).enumerate() {
+        reaching(z, bar, |v| {
             // SAFETY: `v` holds 16 floats, so 8 from 8 are in bounds.
             let (lo, hi) = unsafe {
                 (
@@ -309,17 +301,23 @@ mod x86 {
                 _mm256_cmp_ps::<_CMP_GE_OQ>(lo, b),
                 _mm256_cmp_ps::<_CMP_GE_OQ>(hi, b),
             );
-            mask |= u64::from(_mm256_movemask_ps(ge) != 0) << i;
-        }
-        mask | tail_reaching(z, tail, bar)
+            _mm256_movemask_ps(ge) != 0
+        })
     }
 
-    /// The bit of the short block `tail` ending `z`, when it holds an element `>= bar` and is
-    /// within the screened blocks.
-    fn tail_reaching(z: &[f32], tail: &[f32], bar: f32) -> u64 {
-        let b = z.len() / SCREEN;
-        let hit = b < SCREEN_BLOCKS && tail.iter().any(|&x| x >= bar);
-        u64::from(hit) << b.min(SCREEN_BLOCKS - 1)
+    /// The mask of [`Kernels::blocks_reaching`](actionmap_core::kernels::Kernels), `hit`
+    /// deciding each whole block (always inlined, into each kernel's vector code), a plain scan
+    /// the short tail.
+    #[inline(always)]
+    fn reaching(z: &[f32], bar: f32, hit: impl Fn(&[f32; SCREEN]) -> bool) -> u64 {
+        let (blocks, tail) = z.as_chunks::<SCREEN>();
+        let mut mask = 0u64;
+        for (i, v) in blocks.iter().take(SCREEN_BLOCKS).enumerate() {
+            mask |= u64::from(hit(v)) << i;
+        }
+        let t = blocks.len();
+        let tail_hit = t < SCREEN_BLOCKS && tail.iter().any(|&x| x >= bar);
+        mask | u64::from(tail_hit) << t.min(SCREEN_BLOCKS - 1)
     }
 
     /// The core's sums of fast exponentials, compiled for AVX-512.

@@ -12,11 +12,13 @@ import statistics
 import sys
 
 TRAINER = "published"
+# PyTorch on one thread: a reference, not a target (what a user who sets
+# torch.set_num_threads(1) under load gets); neither its speed nor its RSS is checked.
+REFERENCE = "torch f32 1t"
 SIDES = {TRAINER: "trainer (f32)", "torch f32": "PyTorch f32", "torch bf16": "PyTorch bf16",
-         "torch f32 1t": "PyTorch f32, 1 thread"}
+         REFERENCE: "PyTorch f32, 1 thread"}
 # The least speed-up of the trainer over each side, per load; a side absent from the run (bf16
-# on a CPU without bf16 instructions) is not checked, nor is PyTorch on one thread (a reference:
-# what a user who sets torch.set_num_threads(1) under load gets).
+# on a CPU without bf16 instructions) is not checked.
 SPEED_UP = {("quiet", "torch f32"): 2.0, ("quiet", "torch bf16"): 1.7,
             ("loaded", "torch f32"): 1.5}
 RSS_RATIO = 0.5
@@ -54,7 +56,7 @@ def main() -> None:
             if want is not None:
                 line = f"{load}, against {name}: {step / mine[0]:.2f}x (target >= {want:g}x)"
                 (met if step / mine[0] >= want else missed).append(line)
-            if k == "torch f32 1t":
+            if k == REFERENCE:
                 continue
             line = f"{load}, peak RSS against {name}: {mine[1] / rss:.2f}x (target <= {RSS_RATIO:g}x)"
             (met if mine[1] / rss <= RSS_RATIO else missed).append(line)

@@ -63,7 +63,7 @@ pub fn init(threads: Option<usize>) -> Result<Threads, rayon::ThreadPoolBuildErr
         splits,
         workers,
         cores,
-        busy: cores - free.min(cores),
+        busy: cores - free,
     })
 }
 
@@ -77,7 +77,7 @@ pub fn par() -> Par {
 
 /// Of `cores`, those no other process kept busy over `window` (Linux: `/proc/stat`'s busy time
 /// over the window, a core counted busy from half its time); all of them where that cannot be
-/// read.
+/// read. Never more than `cores`.
 pub fn free_cores(cores: usize, window: Duration) -> usize {
     let Some(before) = cpu_times() else {
         return cores;
