@@ -330,8 +330,6 @@ impl HeadSpec {
         })
     }
 
-    /// `f` on the translation heatmap and, when the head has rotation, on the rotation one;
-    /// their errors name the branch.
     /// The grid of rotation branch logits are decoded on: the head's rotation grid when its
     /// layout has rotation dimensions ([`HeadSpec::decode_action`] decodes them), else `None`.
     pub fn decoded_rot_grid(&self) -> Option<&Grid3> {
@@ -340,6 +338,8 @@ impl HeadSpec {
             .filter(|_| self.layout.rot().is_some())
     }
 
+    /// `f` on the translation heatmap and, when the head has rotation, on the rotation one;
+    /// their errors name the branch.
     pub(crate) fn branches<T>(
         &self,
         slot: SlotLogits<'_>,
