@@ -401,25 +401,11 @@ impl<const K: usize, const M: usize> TopK<K, M> {
         kernels: &impl Kernels,
     ) {
         let sections = logits.chunks(SECTION);
-        // The first section's screen, taken before anything is offered, also finds the
-        // maximum's block there (the first of its blocks holding it): one kernel call, not two.
-        // The blocks it adds to a screen taken after the first block are refused by `screen`.
-        let head = sections.clone().next().map_or(0, |section| {
-            kernels.blocks_reaching(section, self.bar(k, floor).0)
-        });
         let first = if self.len < k {
-            hit_blocks(head)
-                .find(|&b| holds(block_at(logits, b), max))
-                .or_else(|| {
-                    sections
-                        .clone()
-                        .enumerate()
-                        .skip(1)
-                        .find_map(|(s, section)| {
-                            let hits = kernels.blocks_reaching(section, max);
-                            (hits != 0).then(|| s * SCREEN_BLOCKS + hits.trailing_zeros() as usize)
-                        })
-                })
+            sections.clone().enumerate().find_map(|(s, section)| {
+                let hits = kernels.blocks_reaching(section, max);
+                (hits != 0).then(|| s * SCREEN_BLOCKS + hits.trailing_zeros() as usize)
+            })
         } else {
             None
         };
@@ -428,11 +414,10 @@ impl<const K: usize, const M: usize> TopK<K, M> {
         }
         for (s, section) in sections.enumerate() {
             // The bar only rises as the heap takes logits, so a block below it now stays below.
-            let hits = match s {
-                0 => head,
-                _ => kernels.blocks_reaching(section, self.bar(k, floor).0),
-            };
-            for b in hit_blocks(hits).map(|b| s * SCREEN_BLOCKS + b) {
+            let mut hits = kernels.blocks_reaching(section, self.bar(k, floor).0);
+            while hits != 0 {
+                let b = s * SCREEN_BLOCKS + hits.trailing_zeros() as usize;
+                hits &= hits - 1;
                 if Some(b) != first {
                     self.screen_at(logits, start, b, k, floor);
                 }
@@ -602,22 +587,6 @@ fn rank_streaming(cm: &[f32], order: &mut [u16], kk: usize) {
     for (o, r) in order.iter_mut().zip(ranked.iter()) {
         *o = r.index as u16;
     }
-}
-
-/// The blocks whose bits are set in `hits`, lowest first.
-fn hit_blocks(mut hits: u64) -> impl Iterator<Item = usize> {
-    core::iter::from_fn(move || {
-        let b = hits.trailing_zeros() as usize;
-        hits &= hits.wrapping_sub(1);
-        (b < 64).then_some(b)
-    })
-}
-
-/// Block `b` of `logits` (shorter at the end, empty past it).
-fn block_at(logits: &[f32], b: usize) -> &[f32] {
-    let from = b.saturating_mul(BLOCK).min(logits.len());
-    let rest = logits.get(from..).unwrap_or(&[]);
-    rest.get(..BLOCK).unwrap_or(rest)
 }
 
 /// Whether `value` is in `block` (one branch-free, vectorized pass).
