@@ -11,19 +11,23 @@
 #    venv target/bench-venv) and the PyTorch path (bench/decode_torch.py, torch.topk; pinned by
 #    bench/requirements-torch.txt, in target/torch-venv, ~4.5 GB the first time) on those same
 #    logits, pinned to the same core with one BLAS/OpenMP/torch thread;
-# 4. prints a Markdown table of the medians (bench/decode_report.py) and exits non-zero if a
-#    target is missed: every ordering (noise included) <= 6 us per 7-D action and per slot of
+# 4. runs DECODE_ROUNDS - 1 more rounds of the ratio's two sides alone, alternated: the host
+#    path's action and chunk on the random and noise logits, then torch.topk's on the same (the
+#    machine's pace drifts by 10 % between runs, so one round's ratio is one draw);
+# 5. prints a Markdown table of the medians (bench/decode_report.py) and exits non-zero if a
+#    target is missed (the torch.topk ratio: its median over the rounds): every ordering (noise included) <= 6 us per 7-D action and per slot of
 #    the 8-slot chunk, >= 15x the torch.topk path on the random and noise logits, adversarial
 #    orderings within 3x of random (the top-k decoder, and the mode-seeking and chain decoders
 #    beside topk:64:1.0), numpy at least 10x slower on the random logits.
 #
-# About 3 minutes once built and installed (the first run builds in release and installs both
+# About 4 minutes once built and installed (the first run builds in release and installs both
 # venvs).
 #
 # Environment: BENCH_CPU (core to pin to, default 1), BENCH_ARGS (extra Criterion arguments,
 # e.g. "--measurement-time 5"), PYTHON (interpreter for the venvs, default python3.11),
 # BENCH_VENV (default target/bench-venv), TORCH_VENV (default target/torch-venv),
-# NUMPY_BUDGET (seconds per numpy and per torch timing, default 0.6),
+# NUMPY_BUDGET (seconds per numpy and per torch timing, default 0.6), DECODE_ROUNDS (rounds of
+# the torch.topk ratio, default 5),
 # RUSTFLAGS and CARGO_TARGET_DIR as usual; for a target-cpu=native run use its own target dir:
 #   CARGO_TARGET_DIR=target/native RUSTFLAGS="-C target-cpu=native" bash bench/decode.sh
 set -euo pipefail
@@ -79,6 +83,18 @@ ${pin[@]+"${pin[@]}"} "$venv/bin/python" bench/decode_numpy.py "$logits" \
 echo "== torch (pinned: ${pin[*]:-no})" >&2
 ${pin[@]+"${pin[@]}"} "$torch_py" bench/decode_torch.py "$logits" \
     --out "$logits/torch.json" --budget "${NUMPY_BUDGET:-0.6}" >&2
+
+rounds="${DECODE_ROUNDS:-5}"
+rm -rf "${logits:?}/rounds"
+for ((r = 2; r <= rounds; r++)); do
+    echo "== round $r of $rounds: the host path, then torch.topk (random and noise)" >&2
+    # shellcheck disable=SC2086 # BENCH_ARGS is a list of words on purpose
+    CRITERION_HOME="$logits/rounds/$r" ${pin[@]+"${pin[@]}"} cargo bench --quiet \
+        -p actionmap-infer --bench decode -- '^decode_(action|chunk8)/(random|noise)$' \
+        ${BENCH_ARGS:-} >&2
+    ${pin[@]+"${pin[@]}"} "$torch_py" bench/decode_torch.py "$logits" --cases random,noise \
+        --out "$logits/rounds/$r/torch.json" --budget "${NUMPY_BUDGET:-0.6}" >&2
+done
 
 # The table goes to stdout and to $logits/table.md; the exit status is the report's.
 "$venv/bin/python" bench/decode_report.py --criterion "$CRITERION_HOME" --logits "$logits" \

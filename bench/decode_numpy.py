@@ -62,6 +62,7 @@ def finish(results, worst, out, who):
     """Writes the medians to `out` and fails if `who` decoded the logits unlike the crate."""
     results["max_abs_diff_vs_rust"] = worst
     if out:
+        os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
         with open(out, "w") as f:
             json.dump(results, f, indent=1)
     if worst > 1e-4:

@@ -11,12 +11,16 @@ presorted input); every adversarial ordering within 3x of random; numpy >= 10x s
 random logits (the other orderings are reported: ``argpartition`` is fastest on presorted input).
 Each row also says how far it is from the floor: the measured read-once pass (every logit
 loaded and compared once) and the ~2 us of reading the 276 KB of one action's logits from L2.
+The ``torch.topk`` target is checked on the median of its ratio over the rounds: the full run,
+then the ``rounds/N/`` that ``bench/decode.sh`` adds (Criterion's estimates and a
+``torch.json`` each, the two sides alternated).
 """
 
 import argparse
 import json
 import os
 import platform
+import statistics
 import sys
 
 CASES = ["random", "ascending", "descending", "equal", "noise"]
@@ -64,9 +68,17 @@ def main():
 
     numpy, torch, fast = load("numpy.json"), load("torch.json"), load("fast_exp.json")
     crit = args.criterion
+    rounds_dir = os.path.join(args.logits, "rounds")
+    extra = sorted((os.path.join(rounds_dir, r) for r in os.listdir(rounds_dir)),
+                   key=lambda p: int(os.path.basename(p))) if os.path.isdir(rounds_dir) else []
+    with_torch = [(crit, torch)]
+    for r in extra:
+        with open(os.path.join(r, "torch.json")) as f:
+            with_torch.append((r, json.load(f)))
 
     missed = []
     rows = []
+    round_rows = []
     groups = [("decode_action", "portable_action", "action", "one 7-D action", "action_us", 1),
               ("decode_chunk8", "portable_chunk8", "chunk8", "8-slot chunk", "chunk8_us", 8)]
     for group, portable, floor_case, unit, key, slots in groups:
@@ -85,9 +97,15 @@ def main():
             limit = ACTION_US if slots == 1 else SLOT_US
             if per_slot > limit:
                 missed.append(f"{group}/{c}: {per_slot:.2f} us per slot (> {limit:g} us)")
-            if c in HEAD_CASES and t_us / rust[c] < TORCH_X:
-                missed.append(f"{group}/{c}: only {t_us / rust[c]:.1f}x the torch.topk path "
-                              f"(< {TORCH_X:g}x)")
+            if c in HEAD_CASES:
+                ratios = [t["cases"][c][key] / median_us(where, group, c)
+                          for where, t in with_torch]
+                mid = statistics.median(ratios)
+                round_rows.append(f"| {unit}, {c} | " + " | ".join(f"{x:.1f}x" for x in ratios)
+                                  + f" | **{mid:.1f}x** |")
+                if mid < TORCH_X:
+                    missed.append(f"{group}/{c}: only {mid:.1f}x the torch.topk path, the median "
+                                  f"of {len(ratios)} rounds (< {TORCH_X:g}x)")
             if c != "random" and vs_random > ADVERSARIAL_X:
                 missed.append(f"{group}/{c} is {vs_random:.2f}x random (> {ADVERSARIAL_X}x)")
             if c == "random" and np_us / rust[c] < NUMPY_X:
@@ -122,6 +140,14 @@ def main():
     print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     print("\n".join(rows))
     print()
+    n = len(with_torch)
+    print(f"`torch.topk` / Rust in {n} rounds, the two sides alternated (round 1 is the table "
+          "above; the target is on the median):")
+    print()
+    print("| case | " + " | ".join(f"round {i + 1}" for i in range(n)) + " | median |")
+    print("| --- |" + " ---: |" * (n + 1))
+    print("\n".join(round_rows))
+    print()
     print("| 8-slot chunk | " + " | ".join(CASES) + " | worst / random | "
           "random vs `topk:64:1.0` |")
     print("| --- |" + " ---: |" * (len(CASES) + 2))
@@ -152,7 +178,8 @@ def main():
         sys.exit(1)
     print()
     print(f"All targets met: every ordering <= {ACTION_US:g} us per action and per slot, "
-          f">= {TORCH_X:g}x torch.topk on the random and noise logits, adversarial <= {ADVERSARIAL_X:g}x random, numpy >= "
+          f">= {TORCH_X:g}x torch.topk on the random and noise logits (the median of "
+          f"{len(with_torch)} rounds), adversarial <= {ADVERSARIAL_X:g}x random, numpy >= "
           f"{NUMPY_X:g}x slower on the random logits.")
 
 

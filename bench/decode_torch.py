@@ -7,7 +7,7 @@ the same batched over the slots (``torch.topk(z, k, dim=-1)`` on ``[8, bins]``),
 PyTorch code decodes a chunk. Reads ``bench_logits``' raw f32 files, checks its actions against
 the Rust crate's and prints / writes the medians per action and per chunk.
 
-Usage: decode_torch.py LOGITS_DIR [--out torch.json] [--budget SECONDS_PER_TIMING]
+Usage: decode_torch.py LOGITS_DIR [--out torch.json] [--budget SECONDS_PER_TIMING] [--cases A,B]
 Run it through ``bash bench/decode.sh``, which pins it to one core (one torch thread).
 """
 
@@ -49,6 +49,7 @@ def main():
     ap.add_argument("logits_dir")
     ap.add_argument("--out", help="write the medians (microseconds) as JSON here")
     ap.add_argument("--budget", type=float, default=0.6, help="seconds per timing")
+    ap.add_argument("--cases", help="comma-separated cases to time (default: every case)")
     args = ap.parse_args()
     torch.set_num_threads(1)
 
@@ -73,7 +74,13 @@ def main():
     results = {"torch": torch.__version__, "threads": torch.get_num_threads(), "cases": {}}
     worst = 0.0
     with torch.inference_mode():
-        for case in meta["cases"]:
+        cases = meta["cases"]
+        if args.cases:
+            cases = args.cases.split(",")
+            unknown = sorted(set(cases) - set(meta["cases"]))
+            if unknown:
+                sys.exit(f"--cases: no logits for {', '.join(unknown)} in {d}")
+        for case in cases:
             trans, rot, grip = load(case, "trans", nt), load(case, "rot", nr), load(case, "grip", 1)
             rust = load(case, "rust", 7)
             ours = decode(trans, rot, grip, m)
