@@ -57,6 +57,14 @@ pub trait Kernels {
     fn screens_at_once(&self) -> bool {
         false
     }
+
+    /// Writes to `order[..kk]` the indices of the `kk` largest of `cm` (ties: lower index
+    /// first), best first; `kk` is at most 32 and below `cm.len()`, and `cm` is finite. The
+    /// portable kernels rank in one streaming pass; a host's may collect the candidates with
+    /// wider vectors and rank them through [`crate::topk::Ranked`]: the order is the same.
+    fn rank_top(&self, cm: &[f32], order: &mut [u16], kk: usize) {
+        crate::topk::rank_streaming(cm, order, kk);
+    }
 }
 
 /// Elements per block of [`Kernels::blocks_reaching`]: one 512-bit vector.

@@ -236,7 +236,7 @@ impl<const K: usize, const M: usize> TopK<K, M> {
                 Ok(false)
             }
             Phase::Rank => {
-                self.rank_chunks();
+                self.rank_chunks(kernels);
                 self.phase = Phase::Visit { next: 0 };
                 Ok(false)
             }
@@ -263,13 +263,13 @@ impl<const K: usize, const M: usize> TopK<K, M> {
     /// Pass 2: ranks the chunks by their maximum; only the best k can hold winners. The k
     /// best chunks each hold a logit >= the k-th best chunk maximum, so no logit below it can
     /// be selected: that is the visits' floor.
-    fn rank_chunks(&mut self) {
+    fn rank_chunks(&mut self, kernels: &impl Kernels) {
         let Pass { k, n_chunks, .. } = self.pass;
         let kk = k.min(n_chunks);
         let cm = self.chunk_max.get(..n_chunks).unwrap_or(&[]);
         let order = self.order.get_mut(..n_chunks).unwrap_or(&mut []);
         if kk < n_chunks && kk <= STREAM_RANK {
-            rank_streaming(cm, order, kk);
+            kernels.rank_top(cm, order, kk);
         } else {
             let key = |c: u16| Cand {
                 value: cm.get(usize::from(c)).copied().unwrap_or(f32::NEG_INFINITY),
@@ -523,21 +523,90 @@ impl<const K: usize, const M: usize> TopK<K, M> {
     }
 }
 
+/// The best `kk` (at most [`STREAM_RANK`]) of the candidates offered so far, best first: the
+/// chunk ranking's insertion, shared by the portable ranking and a host's.
+#[derive(Debug, Clone)]
+pub struct Ranked {
+    ranked: [Cand; STREAM_RANK],
+    len: usize,
+    kk: usize,
+}
+
+impl Ranked {
+    /// Nothing ranked yet, keeping the best `kk` (capped at 32).
+    pub fn new(kk: usize) -> Self {
+        Ranked {
+            ranked: [NONE; STREAM_RANK],
+            len: 0,
+            kk: kk.min(STREAM_RANK),
+        }
+    }
+
+    /// What a candidate must beat to enter: the `kk`-th so far once there are `kk`.
+    pub fn bar(&self) -> Cand {
+        match self.is_full() {
+            true => self
+                .ranked
+                .get(self.kk.wrapping_sub(1))
+                .copied()
+                .unwrap_or(NONE),
+            false => NONE,
+        }
+    }
+
+    /// Whether `kk` candidates are ranked.
+    pub fn is_full(&self) -> bool {
+        self.len == self.kk
+    }
+
+    /// Takes `cand` if it beats the bar.
+    #[inline]
+    pub fn offer(&mut self, cand: Cand) {
+        let kk = self.kk;
+        if kk == 0 || !better(cand, self.bar()) {
+            return;
+        }
+        let ranked = self.ranked.get_mut(..kk).unwrap_or(&mut []);
+        let mut p = self.len.min(kk - 1);
+        self.len = (self.len + 1).min(kk);
+        while let Some(&prev) = p.checked_sub(1).and_then(|q| ranked.get(q)) {
+            if !better(cand, prev) {
+                break;
+            }
+            if let Some(r) = ranked.get_mut(p) {
+                *r = prev;
+            }
+            p -= 1;
+        }
+        if let Some(r) = ranked.get_mut(p) {
+            *r = cand;
+        }
+    }
+
+    /// Writes the ranked indices, best first, to `order`.
+    pub fn write(&self, order: &mut [u16]) {
+        let ranked = self.ranked.get(..self.len).unwrap_or(&[]);
+        for (o, r) in order.iter_mut().zip(ranked) {
+            *o = r.index as u16;
+        }
+    }
+}
+
+/// No candidate: below every logit.
+const NONE: Cand = Cand {
+    value: f32::NEG_INFINITY,
+    index: u32::MAX,
+};
+
 /// Fills `order[..kk]` with the `kk` chunks of largest maximum `cm` (ties: lower index), best
 /// first, by insertion in one pass. The maxima are screened [`BLOCK`] at a time against the
 /// current `kk`-th, so most cost a vector comparison; the blocks are taken alternately from both
 /// ends, so that ascending and descending maxima alike meet their best chunks early. The worst
 /// case is `O(M * kk)`, which is why it is used for small `kk` only.
-fn rank_streaming(cm: &[f32], order: &mut [u16], kk: usize) {
-    let none = Cand {
-        value: f32::NEG_INFINITY,
-        index: u32::MAX,
-    };
-    let mut ranked = [none; STREAM_RANK];
-    let ranked = ranked.get_mut(..kk).unwrap_or(&mut []);
+pub(crate) fn rank_streaming(cm: &[f32], order: &mut [u16], kk: usize) {
+    let mut ranked = Ranked::new(kk);
     let n_blocks = cm.len().div_ceil(BLOCK);
     let (mut front, mut back) = (0, n_blocks);
-    let mut len = 0usize;
     // Nothing below the bar can rank: at first a lower bound on the kk-th largest maximum, then
     // the kk-th so far.
     let mut bar = Cand {
@@ -562,31 +631,15 @@ fn rank_streaming(cm: &[f32], order: &mut [u16], kk: usize) {
                 value,
                 index: (base + j) as u32,
             };
-            if !better(cand, bar) {
-                continue;
-            }
-            let mut p = len.min(kk.saturating_sub(1));
-            len = (len + 1).min(kk);
-            while let Some(&prev) = p.checked_sub(1).and_then(|q| ranked.get(q)) {
-                if !better(cand, prev) {
-                    break;
+            if better(cand, bar) {
+                ranked.offer(cand);
+                if ranked.is_full() {
+                    bar = ranked.bar();
                 }
-                if let Some(r) = ranked.get_mut(p) {
-                    *r = prev;
-                }
-                p -= 1;
-            }
-            if let Some(r) = ranked.get_mut(p) {
-                *r = cand;
-            }
-            if len == kk {
-                bar = ranked.last().copied().unwrap_or(none);
             }
         }
     }
-    for (o, r) in order.iter_mut().zip(ranked.iter()) {
-        *o = r.index as u16;
-    }
+    ranked.write(order);
 }
 
 /// Whether `value` is in `block` (one branch-free, vectorized pass).

@@ -122,6 +122,15 @@ impl Kernels for Dispatch {
         self.checked() != Dispatch::Portable
     }
 
+    fn rank_top(&self, cm: &[f32], order: &mut [u16], kk: usize) {
+        match self.checked() {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `checked` keeps AVX-512 only where the CPU has it.
+            Dispatch::Avx512 => unsafe { x86::rank_top_avx512(cm, order, kk) },
+            _ => Portable.rank_top(cm, order, kk),
+        }
+    }
+
     fn blocks_reaching(&self, z: &[f32], bar: f32) -> u64 {
         match self.checked() {
             #[cfg(target_arch = "x86_64")]
@@ -162,8 +171,9 @@ mod x86 {
         _mm256_zeroupper()
     }
 
-    use actionmap_core::kernels::{exp_sum, exp_sums, SCREEN, SCREEN_BLOCKS};
+    use actionmap_core::kernels::{exp_sum, exp_sums, Kernels, Portable, SCREEN, SCREEN_BLOCKS};
     use actionmap_core::math::{exp_fast, Lanes};
+    use actionmap_core::topk::{Cand, Ranked};
 
     /// How far ahead (floats) the AVX-512 maxima pass asks for the logits it reads next: 4 KiB.
     /// An 8-slot chunk (2.2 MB) streams from L3, and the hardware prefetcher alone left the pass
@@ -272,6 +282,87 @@ mod x86 {
         let probe = _mm256_sub_ps(s, s);
         let ok = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_EQ_OQ>(probe, _mm256_setzero_ps()));
         finite && (ok == 0xff || z.iter().all(|x| x.is_finite()))
+    }
+
+    /// Most candidates [`rank_top_avx512`] collects before it leaves the ranking to the
+    /// portable pass (many maxima tied or close to the k-th).
+    const RANK_CANDIDATES: usize = 64;
+
+    /// `cm[..]`'s 16 elements from `b` on, `-inf` past its end.
+    #[inline(always)]
+    fn load_or_min(cm: &[f32], b: usize) -> __m512 {
+        let rest = cm.get(b..).unwrap_or(&[]);
+        let mask = match rest.len() {
+            n if n >= 16 => 0xffff,
+            n => (1u16 << n) - 1,
+        };
+        // SAFETY: the mask selects only the elements `rest` holds; the rest are not read.
+        unsafe { _mm512_mask_loadu_ps(_mm512_set1_ps(f32::NEG_INFINITY), mask, rest.as_ptr()) }
+    }
+
+    /// [`Kernels::rank_top`]: every maximum at or above a lower bound on the `kk`-th largest (the
+    /// `kk`-th largest of the 16 lanes' maxima, as the portable ranking starts from) compressed
+    /// out in index order, 16 compares at a time, then ranked by the core's insertion
+    /// ([`Ranked`]); over [`RANK_CANDIDATES`] of them, or `kk > 16`, the portable ranking.
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn rank_top_avx512(cm: &[f32], order: &mut [u16], kk: usize) {
+        if kk > 16 {
+            return Portable.rank_top(cm, order, kk);
+        }
+        let starts = (0..cm.len()).step_by(16);
+        let lanes = starts
+            .clone()
+            .fold(_mm512_set1_ps(f32::NEG_INFINITY), |m, b| {
+                _mm512_max_ps(m, load_or_min(cm, b))
+            });
+        let mut lane = [0.0f32; 16];
+        // SAFETY: `lane` holds 16 floats.
+        unsafe { _mm512_storeu_ps(lane.as_mut_ptr(), lanes) };
+        let floor = lane.iter().fold(f32::NEG_INFINITY, |f, &v| {
+            let at_least = _mm512_cmp_ps_mask::<_CMP_GE_OQ>(lanes, _mm512_set1_ps(v));
+            if at_least.count_ones() as usize >= kk && v > f {
+                v
+            } else {
+                f
+            }
+        });
+        let floor = _mm512_set1_ps(floor);
+        // Room for one more full vector past the cap: each store writes 16 lanes.
+        let mut values = [0.0f32; RANK_CANDIDATES + 16];
+        let mut indices = [0u32; RANK_CANDIDATES + 16];
+        let mut n = 0usize;
+        let mut iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+        for b in starts {
+            let x = load_or_min(cm, b);
+            let hits = _mm512_cmp_ps_mask::<_CMP_GE_OQ>(x, floor);
+            // Register compresses and plain stores: the memory form is slow on some CPUs.
+            let (v, i) = (values.get_mut(n..), indices.get_mut(n..));
+            if let (Some(v), Some(i)) = (v, i) {
+                if v.len() >= 16 && i.len() >= 16 {
+                    // SAFETY: both slices hold at least 16 elements from `n` on.
+                    unsafe {
+                        _mm512_storeu_ps(v.as_mut_ptr(), _mm512_maskz_compress_ps(hits, x));
+                        _mm512_storeu_si512(
+                            i.as_mut_ptr().cast(),
+                            _mm512_maskz_compress_epi32(hits, iota),
+                        );
+                    }
+                }
+            }
+            n += hits.count_ones() as usize;
+            if n > RANK_CANDIDATES {
+                return Portable.rank_top(cm, order, kk);
+            }
+            iota = _mm512_add_epi32(iota, _mm512_set1_epi32(16));
+        }
+        if n < kk {
+            return Portable.rank_top(cm, order, kk);
+        }
+        let mut ranked = Ranked::new(kk);
+        for (&value, &index) in values.iter().zip(&indices).take(n) {
+            ranked.offer(Cand { value, index });
+        }
+        ranked.write(order);
     }
 
     /// The blocks of 16 holding an element `>= bar`: one compare per block on 512-bit vectors.

@@ -1,6 +1,6 @@
 #![allow(clippy::unwrap_used, clippy::indexing_slicing)]
 //! Every kernel set this CPU runs (AVX-512, AVX2) against the core's portable kernels: the same
-//! chunk maxima and finiteness verdict, the same screened blocks, bit-identical sums (both, and the normalizer alone), and
+//! chunk maxima and finiteness verdict, the same screened blocks and chunk rankings, bit-identical sums (both, and the normalizer alone), and
 //! so bit-identical decodes and confidences at the LIBERO grid in every ordering.
 
 use actionmap_core::kernels::{Kernels, Portable};
@@ -83,6 +83,29 @@ fn blocks_reaching_match_the_portable_kernel() {
                         "{k:?}, n {len}, bar {bar}"
                     );
                 }
+            }
+        }
+    }
+}
+
+#[test]
+fn chunk_rankings_match_the_portable_ranking() {
+    let mut rng = Rng::new(5);
+    let mut maxima = inputs(&mut rng);
+    // Ties (few distinct values), monotone runs, and more candidates than the fast path keeps.
+    for n in [20, 216, 300] {
+        maxima.push((0..n).map(|_| (2.0 * rng.normal()).round()).collect());
+        maxima.push((0..n).map(|i| i as f32).collect());
+        maxima.push((0..n).map(|i| -(i as f32)).collect());
+        maxima.push((0..n).map(|i| if i % 4 == 0 { 1.0 } else { 0.5 }).collect());
+    }
+    for k in Dispatch::available() {
+        for cm in &maxima {
+            for kk in (1..=32).filter(|&kk| kk < cm.len()) {
+                let (mut a, mut b) = (vec![0u16; kk], vec![0u16; kk]);
+                k.rank_top(cm, &mut a, kk);
+                Portable.rank_top(cm, &mut b, kk);
+                assert_eq!(a, b, "{k:?}, n {}, kk {kk}", cm.len());
             }
         }
     }
