@@ -5,7 +5,8 @@
 //! largest chunk maximum is a lower bound on the k-th largest logit, so only the chunks ranked in
 //! the top k by their maximum (ties: lower chunk first) can hold a winner, and no logit below
 //! that bound can. The chunks are ranked in one screened pass over their maxima, started from a
-//! bound on the k-th of them (a selection for k > 32), then visited best first, into a k-element
+//! bound on the k-th of them (a selection for k > 32; a host's kernels may rank with wider
+//! vectors, [`Kernels::rank_top`], in the same order), then visited best first, into a k-element
 //! min-heap: a chunk is skipped as soon as its maximum cannot beat the heap's worst entry; within
 //! a chunk, while the heap fills, the block of 16 holding its maximum goes first, and every block
 //! that cannot beat the heap's bar costs one vector comparison (on the host, one kernel pass

@@ -4,8 +4,9 @@
 //! written with `std::arch` intrinsics (four independent `max` and four `add` chains, full-width
 //! vectors: the portable code runs on 128-bit vectors, and LLVM, left to widen it, merges the
 //! chains into one and waits on its latency; the AVX-512 pass also prefetches 4 KiB ahead), and
-//! so is the screen of a chunk's blocks against the selection's bar (one compare per block of
-//! 16). The confidence's sums are the core's own
+//! so are the screen of a chunk's blocks against the selection's bar (one compare per block of
+//! 16) and, with AVX-512, the ranking of the chunk maxima (the candidates compressed out 16 at a
+//! time, then ranked by the core's insertion). The confidence's sums are the core's own
 //! [`actionmap_core::kernels::exp_sums`] compiled for the wider vectors, so they are the same
 //! operations in the same lane order. Either way the results equal the portable kernels', bit
 //! for bit (`host/tests/kernels.rs`). The policy server and `trainer` use them through
