@@ -11,9 +11,10 @@ presorted input); every adversarial ordering within 3x of random; numpy >= 10x s
 random logits (the other orderings are reported: ``argpartition`` is fastest on presorted input).
 Each row also says how far it is from the floor: the measured read-once pass (every logit
 loaded and compared once) and the ~2 us of reading the 276 KB of one action's logits from L2.
-The ``torch.topk`` target is checked on the median of its ratio over the rounds: the full run,
-then the ``rounds/N/`` that ``bench/decode.sh`` adds (Criterion's estimates and a
-``torch.json`` each, the two sides alternated).
+On the ``random`` and ``noise`` logits the ``torch.topk`` ratio and the time per slot are checked
+on their medians over the rounds: the full run, then the ``rounds/N/`` that ``bench/decode.sh``
+adds (Criterion's estimates and a ``torch.json`` each, the two sides alternated); the other
+orderings on the full run.
 """
 
 import argparse
@@ -95,17 +96,22 @@ def main():
                 f"| {per_slot / floor:.1f}x | {per_slot / FLOOR_US:.1f}x | {np_us:.1f} "
                 f"| {np_us / rust[c]:.0f}x | {t_us:.1f} | {t_us / rust[c]:.1f}x |")
             limit = ACTION_US if slots == 1 else SLOT_US
-            if per_slot > limit:
-                missed.append(f"{group}/{c}: {per_slot:.2f} us per slot (> {limit:g} us)")
             if c in HEAD_CASES:
-                ratios = [t["cases"][c][key] / median_us(where, group, c)
-                          for where, t in with_torch]
-                mid = statistics.median(ratios)
-                round_rows.append(f"| {unit}, {c} | " + " | ".join(f"{x:.1f}x" for x in ratios)
-                                  + f" | **{mid:.1f}x** |")
+                ours = [median_us(where, group, c) for where, _ in with_torch]
+                ratios = [t["cases"][c][key] / us for us, (_, t) in zip(ours, with_torch)]
+                mid, slot_mid = statistics.median(ratios), statistics.median(ours) / slots
+                round_rows.append(
+                    f"| {unit}, {c} | "
+                    + " | ".join(f"{x:.1f}x, {us / slots:.2f}" for x, us in zip(ratios, ours))
+                    + f" | **{mid:.1f}x, {slot_mid:.2f}** |")
+                if slot_mid > limit:
+                    missed.append(f"{group}/{c}: {slot_mid:.2f} us per slot, the median of "
+                                  f"{len(ours)} rounds (> {limit:g} us)")
                 if mid < TORCH_X:
-                    missed.append(f"{group}/{c}: only {mid:.1f}x the torch.topk path, the median "
+                    missed.append(f"{group}/{c}: only {mid:.2f}x the torch.topk path, the median "
                                   f"of {len(ratios)} rounds (< {TORCH_X:g}x)")
+            elif per_slot > limit:
+                missed.append(f"{group}/{c}: {per_slot:.2f} us per slot (> {limit:g} us)")
             if c != "random" and vs_random > ADVERSARIAL_X:
                 missed.append(f"{group}/{c} is {vs_random:.2f}x random (> {ADVERSARIAL_X}x)")
             if c == "random" and np_us / rust[c] < NUMPY_X:
@@ -141,8 +147,8 @@ def main():
     print("\n".join(rows))
     print()
     n = len(with_torch)
-    print(f"`torch.topk` / Rust in {n} rounds, the two sides alternated (round 1 is the table "
-          "above; the target is on the median):")
+    print(f"`torch.topk` / Rust and the Rust time per slot (us) in {n} rounds, the two sides "
+          "alternated (round 1 is the table above; both targets are on the medians):")
     print()
     print("| case | " + " | ".join(f"round {i + 1}" for i in range(n)) + " | median |")
     print("| --- |" + " ---: |" * (n + 1))

@@ -524,7 +524,7 @@ impl<const K: usize, const M: usize> TopK<K, M> {
     }
 }
 
-/// The best `kk` (at most [`STREAM_RANK`]) of the candidates offered so far, best first: the
+/// The best `kk` (at most 32) of the candidates offered so far, best first: the
 /// chunk ranking's insertion, shared by the portable ranking and a host's.
 #[derive(Debug, Clone)]
 pub struct Ranked {
