@@ -15,7 +15,8 @@
 #    path's action and chunk on the random and noise logits, then torch.topk's on the same (the
 #    machine's pace drifts by 10 % between runs, so one round's ratio is one draw);
 # 5. prints a Markdown table of the medians (bench/decode_report.py) and exits non-zero if a
-#    target is missed (the torch.topk ratio: its median over the rounds): every ordering (noise included) <= 6 us per 7-D action and per slot of
+#    target is missed (on the random and noise logits, the medians over the rounds): every
+#    ordering (noise included) <= 6 us per 7-D action and per slot of
 #    the 8-slot chunk, >= 15x the torch.topk path on the random and noise logits, adversarial
 #    orderings within 3x of random (the top-k decoder, and the mode-seeking and chain decoders
 #    beside topk:64:1.0), numpy at least 10x slower on the random logits.

@@ -524,40 +524,41 @@ impl<const K: usize, const M: usize> TopK<K, M> {
     }
 }
 
-/// The best `kk` (at most 32) of the candidates offered so far, best first: the
-/// chunk ranking's insertion, shared by the portable ranking and a host's.
+/// The best `kk` (at most 32) of the candidates offered so far that are at least `floor`, best
+/// first: the chunk ranking's insertion, shared by the portable ranking and a host's.
 #[derive(Debug, Clone)]
 pub struct Ranked {
     ranked: [Cand; STREAM_RANK],
     len: usize,
     kk: usize,
+    floor: f32,
 }
 
 impl Ranked {
-    /// Nothing ranked yet, keeping the best `kk` (capped at 32).
-    pub fn new(kk: usize) -> Self {
+    /// Nothing ranked yet, keeping the best `kk` (capped at 32) of those `>= floor`.
+    pub fn new(kk: usize, floor: f32) -> Self {
         Ranked {
             ranked: [NONE; STREAM_RANK],
             len: 0,
             kk: kk.min(STREAM_RANK),
+            floor,
         }
     }
 
-    /// What a candidate must beat to enter: the `kk`-th so far once there are `kk`.
+    /// What a candidate must beat to enter: the floor (ties enter), then, once there are `kk`,
+    /// the `kk`-th so far.
     pub fn bar(&self) -> Cand {
-        match self.is_full() {
+        match self.len == self.kk {
             true => self
                 .ranked
                 .get(self.kk.wrapping_sub(1))
                 .copied()
                 .unwrap_or(NONE),
-            false => NONE,
+            false => Cand {
+                value: self.floor,
+                index: u32::MAX,
+            },
         }
-    }
-
-    /// Whether `kk` candidates are ranked.
-    pub fn is_full(&self) -> bool {
-        self.len == self.kk
     }
 
     /// Takes `cand` if it beats the bar.
@@ -605,15 +606,11 @@ const NONE: Cand = Cand {
 /// ends, so that ascending and descending maxima alike meet their best chunks early. The worst
 /// case is `O(M * kk)`, which is why it is used for small `kk` only.
 pub(crate) fn rank_streaming(cm: &[f32], order: &mut [u16], kk: usize) {
-    let mut ranked = Ranked::new(kk);
-    let n_blocks = cm.len().div_ceil(BLOCK);
-    let (mut front, mut back) = (0, n_blocks);
     // Nothing below the bar can rank: at first a lower bound on the kk-th largest maximum, then
     // the kk-th so far.
-    let mut bar = Cand {
-        value: lane_floor(cm, kk),
-        index: u32::MAX,
-    };
+    let mut ranked = Ranked::new(kk, lane_floor(cm, kk));
+    let n_blocks = cm.len().div_ceil(BLOCK);
+    let (mut front, mut back) = (0, n_blocks);
     while front < back {
         let b = if (front + n_blocks - back) % 2 == 0 {
             front += 1;
@@ -624,20 +621,15 @@ pub(crate) fn rank_streaming(cm: &[f32], order: &mut [u16], kk: usize) {
         };
         let base = b * BLOCK;
         let block = cm.get(base..(base + BLOCK).min(cm.len())).unwrap_or(&[]);
+        let bar = ranked.bar();
         if !beats(block, base, bar.value, bar.index) {
             continue;
         }
         for (j, &value) in block.iter().enumerate() {
-            let cand = Cand {
+            ranked.offer(Cand {
                 value,
                 index: (base + j) as u32,
-            };
-            if better(cand, bar) {
-                ranked.offer(cand);
-                if ranked.is_full() {
-                    bar = ranked.bar();
-                }
-            }
+            });
         }
     }
     ranked.write(order);
@@ -653,7 +645,7 @@ fn holds(block: &[f32], value: f32) -> bool {
 /// `kk`-th largest of its lanes' maxima, lane `l` holding every `cm[BLOCK * b + l]`. Those are
 /// `kk` distinct elements at least that large; on random maxima few others reach it, so the
 /// ranking inserts about `kk` of them, not `kk ln(M / kk)`.
-fn lane_floor(cm: &[f32], kk: usize) -> f32 {
+pub fn lane_floor(cm: &[f32], kk: usize) -> f32 {
     let mut lanes = [f32::NEG_INFINITY; BLOCK];
     for block in cm.chunks(BLOCK) {
         for (l, &x) in lanes.iter_mut().zip(block) {

@@ -174,7 +174,7 @@ mod x86 {
 
     use actionmap_core::kernels::{exp_sum, exp_sums, Kernels, Portable, SCREEN, SCREEN_BLOCKS};
     use actionmap_core::math::{exp_fast, Lanes};
-    use actionmap_core::topk::{Cand, Ranked};
+    use actionmap_core::topk::{lane_floor, Cand, Ranked};
 
     /// How far ahead (floats) the AVX-512 maxima pass asks for the logits it reads next: 4 KiB.
     /// An 8-slot chunk (2.2 MB) streams from L3, and the hardware prefetcher alone left the pass
@@ -301,8 +301,8 @@ mod x86 {
         unsafe { _mm512_mask_loadu_ps(_mm512_set1_ps(f32::NEG_INFINITY), mask, rest.as_ptr()) }
     }
 
-    /// [`Kernels::rank_top`]: every maximum at or above a lower bound on the `kk`-th largest (the
-    /// `kk`-th largest of the 16 lanes' maxima, as the portable ranking starts from) compressed
+    /// [`Kernels::rank_top`]: every maximum at or above the core's lower bound on the `kk`-th
+    /// largest ([`lane_floor`], where the portable ranking starts from) compressed
     /// out in index order, 16 compares at a time, then ranked by the core's insertion
     /// ([`Ranked`]); over [`RANK_CANDIDATES`] of them, or `kk > 16`, the portable ranking.
     #[target_feature(enable = "avx512f")]
@@ -310,44 +310,27 @@ mod x86 {
         if kk > 16 {
             return Portable.rank_top(cm, order, kk);
         }
-        let starts = (0..cm.len()).step_by(16);
-        let lanes = starts
-            .clone()
-            .fold(_mm512_set1_ps(f32::NEG_INFINITY), |m, b| {
-                _mm512_max_ps(m, load_or_min(cm, b))
-            });
-        let mut lane = [0.0f32; 16];
-        // SAFETY: `lane` holds 16 floats.
-        unsafe { _mm512_storeu_ps(lane.as_mut_ptr(), lanes) };
-        let floor = lane.iter().fold(f32::NEG_INFINITY, |f, &v| {
-            let at_least = _mm512_cmp_ps_mask::<_CMP_GE_OQ>(lanes, _mm512_set1_ps(v));
-            if at_least.count_ones() as usize >= kk && v > f {
-                v
-            } else {
-                f
-            }
-        });
-        let floor = _mm512_set1_ps(floor);
+        let floor = lane_floor(cm, kk);
+        let bar = _mm512_set1_ps(floor);
         // Room for one more full vector past the cap: each store writes 16 lanes.
         let mut values = [0.0f32; RANK_CANDIDATES + 16];
         let mut indices = [0u32; RANK_CANDIDATES + 16];
         let mut n = 0usize;
         let mut iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
-        for b in starts {
+        for b in (0..cm.len()).step_by(16) {
             let x = load_or_min(cm, b);
-            let hits = _mm512_cmp_ps_mask::<_CMP_GE_OQ>(x, floor);
+            let hits = _mm512_cmp_ps_mask::<_CMP_GE_OQ>(x, bar);
             // Register compresses and plain stores: the memory form is slow on some CPUs.
-            let (v, i) = (values.get_mut(n..), indices.get_mut(n..));
+            let v = values.get_mut(n..).and_then(|v| v.first_chunk_mut::<16>());
+            let i = indices.get_mut(n..).and_then(|i| i.first_chunk_mut::<16>());
             if let (Some(v), Some(i)) = (v, i) {
-                if v.len() >= 16 && i.len() >= 16 {
-                    // SAFETY: both slices hold at least 16 elements from `n` on.
-                    unsafe {
-                        _mm512_storeu_ps(v.as_mut_ptr(), _mm512_maskz_compress_ps(hits, x));
-                        _mm512_storeu_si512(
-                            i.as_mut_ptr().cast(),
-                            _mm512_maskz_compress_epi32(hits, iota),
-                        );
-                    }
+                // SAFETY: both hold 16 elements.
+                unsafe {
+                    _mm512_storeu_ps(v.as_mut_ptr(), _mm512_maskz_compress_ps(hits, x));
+                    _mm512_storeu_si512(
+                        i.as_mut_ptr().cast(),
+                        _mm512_maskz_compress_epi32(hits, iota),
+                    );
                 }
             }
             n += hits.count_ones() as usize;
@@ -359,7 +342,7 @@ mod x86 {
         if n < kk {
             return Portable.rank_top(cm, order, kk);
         }
-        let mut ranked = Ranked::new(kk);
+        let mut ranked = Ranked::new(kk, floor);
         for (&value, &index) in values.iter().zip(&indices).take(n) {
             ranked.offer(Cand { value, index });
         }
