@@ -5,6 +5,7 @@ use std::path::PathBuf;
 
 use actionmap_core::spec::HeadKind;
 use actionmap_core::{ActionLayout, Decoder, GripperMap};
+use actionmap_trainer::bf16::Precision;
 use actionmap_trainer::optim::Schedule;
 use actionmap_trainer::stopping::Metric;
 use actionmap_trainer::{FitConfig, Preset};
@@ -133,6 +134,10 @@ pub struct FitArgs {
     pub val_fraction: Option<f64>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Arithmetic of the matrix products: f32, or bf16 operands with f32 sums (as
+    /// `torch.autocast(bfloat16)`; fast where the CPU has avx512_bf16).
+    #[arg(long, default_value = "f32")]
+    pub precision: Precision,
     /// Ways every product is split, which the weights depend on (default: all cores); the
     /// threads that run them are as many, or fewer when other processes keep cores busy.
     #[arg(long)]
@@ -392,6 +397,7 @@ pub fn config(a: &FitArgs) -> FitConfig {
         }
     }
     (c.pad, c.fraction, c.seed) = (a.pad, a.fraction, a.seed);
+    c.precision = a.precision;
     (c.layout, c.gripper, c.quiet) = (a.layout, a.gripper, a.quiet);
     c.checkpoint = Some(actionmap_trainer::checkpoint::path_for(&a.output));
     (c.checkpoint_every, c.resume) = (a.checkpoint_every, a.resume);

@@ -13,6 +13,7 @@ use std::time::Duration;
 use actionmap_core::spec::HeadKind;
 use actionmap_host::tensors::{self, Tensor};
 use actionmap_host::Dataset;
+use actionmap_trainer::bf16::{kernel::Kernel, Precision};
 use actionmap_trainer::eval::{evaluate, predict, predict_with_logits};
 use actionmap_trainer::model::Model;
 use actionmap_trainer::summary::Summary;
@@ -111,6 +112,12 @@ fn run(cli: Cli) -> Result<(), CliError> {
             };
             let ds = Dataset::open(&path)?;
             let cfg = args::config(&a);
+            if cfg.precision == Precision::Bf16 && Kernel::detect() == Kernel::Portable {
+                eprintln!(
+                    "--precision bf16: this CPU has no avx512_bf16, so the products run in \
+                     portable code, several times slower than --precision f32"
+                );
+            }
             interrupt::install().map_err(CliError::Signals)?;
             let fitted = fit(&ds, &cfg)?;
             fitted.model.write(&a.output)?;

@@ -14,6 +14,8 @@
 
 use actionmap_core::kernels::{Kernels, Portable};
 use actionmap_core::math::Lanes;
+use actionmap_core::target::Blob;
+use actionmap_core::{loss, Result};
 
 /// Which kernels run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -162,6 +164,24 @@ pub fn clear_upper_state() {
     }
 }
 
+impl Dispatch {
+    /// The core's [`loss::soft_cross_entropy_grad`] compiled for these kernels' vectors: the
+    /// same operations in the same lane order, so the same bits (`host/tests/kernels.rs`), at
+    /// less than half the time on the published head's logits with AVX-512 (29 -> 13 ms a
+    /// step).
+    pub fn soft_cross_entropy_grad(self, z: &mut [f32], q: &Blob, scale: f32) -> Result<f32> {
+        match self.checked() {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `checked` keeps AVX-512 only where the CPU has it.
+            Dispatch::Avx512 => unsafe { x86::soft_cross_entropy_grad_avx512(z, q, scale) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above, for AVX2.
+            Dispatch::Avx2 => unsafe { x86::soft_cross_entropy_grad_avx2(z, q, scale) },
+            _ => loss::soft_cross_entropy_grad(z, q, scale),
+        }
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use std::arch::x86_64::*;
@@ -174,7 +194,9 @@ mod x86 {
 
     use actionmap_core::kernels::{exp_sum, exp_sums, Kernels, Portable, SCREEN, SCREEN_BLOCKS};
     use actionmap_core::math::{exp_fast, Lanes};
+    use actionmap_core::target::Blob;
     use actionmap_core::topk::{lane_floor, Cand, Ranked};
+    use actionmap_core::{loss, Result};
 
     /// How far ahead (floats) the AVX-512 maxima pass asks for the logits it reads next: 4 KiB.
     /// An 8-slot chunk (2.2 MB) streams from L3, and the hardware prefetcher alone left the pass
@@ -393,6 +415,22 @@ mod x86 {
         let t = blocks.len();
         let tail_hit = t < SCREEN_BLOCKS && tail.iter().any(|&x| x >= bar);
         mask | u64::from(tail_hit) << t.min(SCREEN_BLOCKS - 1)
+    }
+
+    /// The core's soft cross-entropy gradient, compiled for AVX-512.
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn soft_cross_entropy_grad_avx512(
+        z: &mut [f32],
+        q: &Blob,
+        scale: f32,
+    ) -> Result<f32> {
+        loss::soft_cross_entropy_grad(z, q, scale)
+    }
+
+    /// The core's soft cross-entropy gradient, compiled for AVX2.
+    #[target_feature(enable = "avx2")]
+    pub(super) fn soft_cross_entropy_grad_avx2(z: &mut [f32], q: &Blob, scale: f32) -> Result<f32> {
+        loss::soft_cross_entropy_grad(z, q, scale)
     }
 
     /// The core's sums of fast exponentials, compiled for AVX-512.

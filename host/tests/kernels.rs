@@ -228,3 +228,41 @@ fn selection<const K: usize, const M: usize>(
     let sel = top.select_with(z, k, kernels).unwrap();
     sel.iter().map(|c| (c.index, c.value.to_bits())).collect()
 }
+
+/// The trainer's loss gradient, compiled for each kernel set: the core's bits, loss and
+/// gradient, on the LIBERO grids' targets (ordered, noisy and huge logits).
+#[test]
+fn loss_gradients_are_the_cores_bit_for_bit() {
+    let spec = HeadSpec::builder(HeadKind::Heatmap, ActionLayout::XYZ_RPY_G)
+        .trans_shape([48, 48, 24])
+        .rot_shape([24, 24, 24])
+        .build()
+        .unwrap();
+    let mut rng = Rng::new(11);
+    for case in 0..6 {
+        let action: Vec<f32> = (0..7).map(|_| rng.range(-1.2, 1.2)).collect();
+        let target = spec.target(&action).unwrap();
+        let mut z = vec![0.0; spec.trans_bins()];
+        match Order::ALL.get(case) {
+            Some(&o) => ordered_logits(&spec.trans_grid, o, &mut rng, &mut z).unwrap(),
+            None => z.iter_mut().for_each(|v| *v = 1e30 * rng.normal()),
+        }
+        let mut want = z.clone();
+        let loss = actionmap_core::loss::soft_cross_entropy_grad(&mut want, &target.trans, 0.01);
+        for d in Dispatch::available() {
+            let mut got = z.clone();
+            let l = d.soft_cross_entropy_grad(&mut got, &target.trans, 0.01);
+            assert_eq!(
+                l.map(f32::to_bits),
+                loss.map(f32::to_bits),
+                "{d:?} case {case}"
+            );
+            assert!(
+                got.iter()
+                    .zip(&want)
+                    .all(|(a, b)| a.to_bits() == b.to_bits()),
+                "{d:?} case {case}"
+            );
+        }
+    }
+}

@@ -3,7 +3,8 @@
 //! applies each gradient as it is formed, so it holds no full-size gradient).
 //!
 //! `cargo run --release -p actionmap-trainer --example throughput -- cpu|oft|published|small
-//! [steps] [--no-probe]` (`bash bench/train.sh` runs them and prints the table). `published` is
+//! [steps] [--no-probe] [--bf16]` (`bash bench/train.sh` runs them and prints the table);
+//! `--bf16` trains with `--precision bf16`'s products, and probes them. `published` is
 //! the shape of the PyTorch comparison (input 512, trunk 1024, branches 1024 / 512, 48x48x24 +
 //! 24^3, batch 64 x 8, 68 M parameters); `--no-probe` leaves the GEMM probe out, so that the
 //! peak RSS is the training's alone. `small` is the MetaWorld benchmark's head: 49-D
@@ -16,6 +17,7 @@ use actionmap_core::grid::preset;
 use actionmap_core::spec::HeadKind;
 use actionmap_core::synth::Rng;
 use actionmap_core::{ActionLayout, HeadSpec, InputMode};
+use actionmap_trainer::bf16::{self as b16, kernel::Kernel, Precision};
 use actionmap_trainer::gemm::{gemm, M};
 use actionmap_trainer::grads;
 use actionmap_trainer::model::{Batch, Cache, Model};
@@ -26,9 +28,10 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-/// faer's f32 GEMM on the shape of the machine facts, 512 x 1024 x 16384: a closure that runs
-/// one product and returns its rate in GFLOP/s.
-fn gemm_probe() -> impl FnMut() -> f64 {
+/// The products' rate on the shape of the machine facts, 512 x 1024 x 16384: a closure that
+/// runs one product and returns its rate in GFLOP/s. faer's f32 GEMM, or with `bf16` the
+/// forward product of `--precision bf16` (`x W^T`, `W: [16384, 1024]`).
+fn gemm_probe(bf16: bool) -> impl FnMut() -> f64 {
     let (m, k, n) = (512, 1024, 16384);
     let mut rng = Rng::new(1);
     let a: Vec<f32> = (0..m * k).map(|_| rng.normal()).collect();
@@ -36,7 +39,11 @@ fn gemm_probe() -> impl FnMut() -> f64 {
     let mut c = vec![0.0f32; m * n];
     move || {
         let t = Instant::now();
-        gemm(&mut c, M::new(&a, m, k), M::new(&b, k, n), false);
+        if bf16 {
+            b16::linear(Kernel::detect(), &a, m, k, &b, n, &mut c);
+        } else {
+            gemm(&mut c, M::new(&a, m, k), M::new(&b, k, n), false);
+        }
         2.0 * (m * k * n) as f64 / t.elapsed().as_secs_f64() / 1e9
     }
 }
@@ -61,6 +68,7 @@ fn main() {
     let which = args.get(1).map_or("cpu", String::as_str);
     let steps: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(5);
     let probing = !args.iter().any(|a| a == "--no-probe");
+    let bf16 = args.iter().any(|a| a == "--bf16");
     // cpu: the trainer's default widths; oft: the published head with a 1024-wide input;
     // published: the PyTorch comparison's shape; small: the MetaWorld benchmark's head.
     let (h, hidden, th, rh, batch) = match which {
@@ -100,6 +108,9 @@ fn main() {
     let features: Vec<f32> = (0..feature_rows * h).map(|_| rng.normal()).collect();
     let actions: Vec<f32> = (0..rows * d).map(|_| rng.range(-1.0, 1.0)).collect();
     let mut model = Model::init(spec.clone(), 3).unwrap();
+    if bf16 {
+        model.precision = Precision::Bf16;
+    }
     let mut opt = AdamW::new(model.params.len(), 0.0);
     let mut cache = Cache::default();
     let batch_view = Batch {
@@ -109,7 +120,7 @@ fn main() {
     };
     // Steps and GEMM probes alternate, so both see the same load on a shared machine; the
     // first step (allocation, page faults) is not timed.
-    let mut probe = probing.then(gemm_probe);
+    let mut probe = probing.then(|| gemm_probe(bf16));
     let (mut times, mut rates) = (Vec::new(), Vec::new());
     for i in 0..steps + 1 {
         let start = Instant::now();
@@ -153,8 +164,13 @@ fn main() {
     // Parameters and both AdamW moments; the step applies each gradient as it is formed, one
     // tile at a time, so no full-size gradient is held.
     let budget_mb = (4 * (3 * params + acts + rows * h + grads::TILE)) as f64 / 1048576.0;
+    let name = if bf16 {
+        format!("{which} bf16")
+    } else {
+        which.to_string()
+    };
     println!(
-        "{which}\t{params}\t{step:.4}\t{:.1}\t{rate:.1}\t{percent:.0}\t{:.0}\t{budget_mb:.0}",
+        "{name}\t{params}\t{step:.4}\t{:.1}\t{rate:.1}\t{percent:.0}\t{:.0}\t{budget_mb:.0}",
         flops / step / 1e9,
         peak_rss_mb()
     );

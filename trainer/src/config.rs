@@ -8,6 +8,7 @@ use actionmap_core::grid::preset;
 use actionmap_core::spec::HeadKind;
 use actionmap_core::{ActionLayout, GripperMap};
 
+use crate::bf16::Precision;
 use crate::error::TrainError;
 use crate::optim::Schedule;
 use crate::stopping::{Metric, Stopping};
@@ -144,6 +145,8 @@ pub struct FitConfig {
     pub save_at: Vec<usize>,
     /// The weights file whose snapshots `save_at` writes.
     pub snapshot: Option<PathBuf>,
+    /// The Linears' products: f32, or bf16 operands with f32 sums ([`crate::bf16`]).
+    pub precision: Precision,
 }
 
 impl Default for FitConfig {
@@ -182,6 +185,7 @@ impl Default for FitConfig {
             metric: Metric::Mae,
             save_at: Vec::new(),
             snapshot: None,
+            precision: Precision::F32,
         }
     }
 }
@@ -223,7 +227,7 @@ impl FitConfig {
     /// `eval_every` steps): a run capped early by `steps` and resumed then decides exactly as an
     /// uninterrupted one.
     pub fn is_rule_step(&self, done: usize) -> bool {
-        self.eval_every > 0 && done % self.eval_every == 0
+        self.eval_every > 0 && done.is_multiple_of(self.eval_every)
     }
 
     /// Whether a fit validates after `done` steps: at the rule's steps and after the last.

@@ -1,13 +1,15 @@
 //! Batched layers with hand-written backward passes: LayerNorm, ReLU, bias, Linear.
 //!
 //! Rows are independent samples (chunk slots), processed in parallel with rayon. The per-row
-//! normalization is `actionmap_core::nn`'s, so the trainer's forward pass is the core's.
+//! normalization is `actionmap_core::nn`'s, so the trainer's forward pass is the core's. A
+//! Linear's products run in the [`Precision`] asked for: faer's f32, or [`bf16`]'s.
 
 use std::ops::Range;
 
 use actionmap_core::nn;
 use rayon::prelude::*;
 
+use crate::bf16::{self, kernel::Kernel, Precision};
 use crate::gemm::{gemm, M};
 
 /// What a LayerNorm keeps for its backward pass.
@@ -84,21 +86,27 @@ pub fn layer_norm_backward(
 }
 
 /// `y = x W^T + b` for `x: [rows, i]`, `W: [o, i]`, `y: [rows, o]`.
-pub fn linear(x: &[f32], i: usize, w: &[f32], b: &[f32], y: &mut Vec<f32>) {
+pub fn linear(x: &[f32], i: usize, w: &[f32], b: &[f32], y: &mut Vec<f32>, p: Precision) {
     let rows = x.len() / i;
     let o = b.len();
     y.resize(rows * o, 0.0);
     // The bias first, then the product accumulated onto it: one pass over `y` fewer than
     // adding the bias afterwards (the logits are the step's largest tensor).
     y.par_chunks_mut(o).for_each(|row| row.copy_from_slice(b));
-    gemm(y, M::new(x, rows, i), M::new(w, o, i).t(), true);
+    match p {
+        Precision::F32 => gemm(y, M::new(x, rows, i), M::new(w, o, i).t(), true),
+        Precision::Bf16 => bf16::linear(Kernel::detect(), x, rows, i, w, o, y),
+    }
 }
 
 /// Backward of [`linear`] into its input: `dx (+)= dy W` for `W: [o, i]`.
-pub fn linear_input_grad(dy: &[f32], w: &[f32], i: usize, dx: &mut [f32], add: bool) {
+pub fn linear_input_grad(dy: &[f32], w: &[f32], i: usize, dx: &mut [f32], add: bool, p: Precision) {
     let o = w.len() / i;
     let rows = dy.len() / o;
-    gemm(dx, M::new(dy, rows, o), M::new(w, o, i), add);
+    match p {
+        Precision::F32 => gemm(dx, M::new(dy, rows, o), M::new(w, o, i), add),
+        Precision::Bf16 => bf16::input_grad(Kernel::detect(), dy, rows, w, o, i, dx, add),
+    }
 }
 
 /// Backward of [`linear`] into its bias: `db = colsum(dy)` for `dy: [rows, db.len()]`.
@@ -109,16 +117,49 @@ pub fn bias_grad(dy: &[f32], db: &mut [f32]) {
     gemm(db, M::new(&ones, 1, rows), M::new(dy, rows, o), false);
 }
 
-/// Backward of [`linear`] into rows `out` of its weight: `dW[out] = dy[:, out]^T x`, with `dy:
-/// [rows, o]`, `x: [rows, i]` and `dw: [out.len(), i]`.
-pub fn weight_grad(dy: &[f32], o: usize, x: &[f32], i: usize, out: Range<usize>, dw: &mut [f32]) {
-    let rows = dy.len() / o;
-    gemm(
-        dw,
-        M::new(dy, rows, o).cols(out).t(),
-        M::new(x, rows, i),
-        false,
-    );
+/// Backward of [`linear`] into its weight, a tile of output rows at a time.
+pub enum WeightGrad<'a> {
+    /// faer's f32 products with the input as it is.
+    F32 {
+        /// The Linear's input, `[rows, i]`.
+        x: &'a [f32],
+        /// Its width.
+        i: usize,
+    },
+    /// bf16 products with the input packed once.
+    Bf16(bf16::WeightGrad),
+}
+
+impl<'a> WeightGrad<'a> {
+    /// For the Linear whose input was `x: [rows, i]`.
+    pub fn new(x: &'a [f32], i: usize, p: Precision) -> Self {
+        match p {
+            Precision::F32 => WeightGrad::F32 { x, i },
+            Precision::Bf16 => WeightGrad::Bf16(bf16::WeightGrad::new(
+                Kernel::detect(),
+                x,
+                x.len() / i.max(1),
+                i,
+            )),
+        }
+    }
+
+    /// Rows `out` of the weight's gradient: `dW[out] = dy[:, out]^T x`, with `dy: [rows, o]`
+    /// and `dw: [out.len(), i]`.
+    pub fn tile(&self, dy: &[f32], o: usize, out: Range<usize>, dw: &mut [f32]) {
+        match self {
+            WeightGrad::F32 { x, i } => {
+                let rows = dy.len() / o;
+                gemm(
+                    dw,
+                    M::new(dy, rows, o).cols(out).t(),
+                    M::new(x, rows, *i),
+                    false,
+                );
+            }
+            WeightGrad::Bf16(g) => g.tile(dy, o, out, dw),
+        }
+    }
 }
 
 /// ReLU in place.

@@ -12,6 +12,7 @@
 //! | [`split`] | episode-held-out validation, stratified data fractions |
 //! | [`batch`] | batches gathered from the features file |
 //! | [`model`], [`layers`], [`gemm`] | the forward and backward pass |
+//! | [`bf16`] | the products of `--precision bf16`, with `avx512_bf16` where the CPU has it |
 //! | [`grads`] | where the backward pass puts gradients: kept, or applied as they come |
 //! | [`optim`] | AdamW and the schedules |
 //! | [`train`], [`sampler`], [`checkpoint`] | the loop, its batch order, resumable bit for bit |
@@ -23,6 +24,7 @@
 //! | [`error`] | the one error type |
 
 pub mod batch;
+pub mod bf16;
 pub mod checkpoint;
 pub mod config;
 pub mod error;

@@ -8,8 +8,10 @@ use actionmap_core::spec::{HeadKind, Kind, Param, TensorEntry};
 use actionmap_core::synth::Rng;
 use actionmap_core::{loss, nn};
 use actionmap_core::{ChunkLogits, HeadSpec, InputMode};
+use actionmap_host::kernels::Dispatch;
 use rayon::prelude::*;
 
+use crate::bf16::Precision;
 use crate::grads::{Apply, Grads, Keep};
 use crate::layers::{self, NormCache};
 use crate::optim::AdamW;
@@ -21,6 +23,8 @@ pub struct Model {
     pub spec: HeadSpec,
     /// Parameters, payload order.
     pub params: Vec<f32>,
+    /// The arithmetic of the Linears' products (f32 unless set).
+    pub precision: Precision,
     tensors: Vec<TensorEntry>,
 }
 
@@ -76,6 +80,10 @@ pub struct Cache {
     tmp: Vec<f32>,
     /// The gradient tiles of [`Model::train_step`].
     scratch: Vec<f32>,
+    /// The backward pass's activation gradients, kept for the next step: fresh megabytes
+    /// each step were page faults, and under KVM the first write to a page read as zeros
+    /// costs a TLB shootdown on the other core.
+    back: [Vec<f32>; 4],
 }
 
 #[derive(Default)]
@@ -148,6 +156,7 @@ impl Model {
         Ok(Model {
             spec,
             params,
+            precision: Precision::F32,
             tensors,
         })
     }
@@ -167,6 +176,7 @@ impl Model {
         Ok(Model {
             spec,
             params,
+            precision: Precision::F32,
             tensors,
         })
     }
@@ -315,7 +325,7 @@ impl Model {
         let loss = self.output_grad(batch, cache)?;
         // Every gradient is written, never accumulated, so `grads` needs no zeroing pass.
         let mut sink = Keep::new(&self.params, grads);
-        Backward::run(&self.spec, &self.tensors, &mut sink, cache);
+        Backward::run(&self.spec, &self.tensors, &mut sink, self.precision, cache);
         Ok(loss)
     }
 
@@ -335,7 +345,7 @@ impl Model {
         let mut scratch = std::mem::take(&mut cache.scratch);
         let fixed = self.spec.fixed_params();
         let mut sink = Apply::new(&mut self.params, opt, lr, fixed, &mut scratch);
-        Backward::run(&self.spec, &self.tensors, &mut sink, cache);
+        Backward::run(&self.spec, &self.tensors, &mut sink, self.precision, cache);
         cache.scratch = scratch;
         Ok(loss)
     }
@@ -359,6 +369,7 @@ impl Model {
         match s.kind {
             HeadKind::Heatmap => {
                 let (nt, nr, ng) = (s.trans_bins(), s.rot_bins(), s.grip_bins());
+                let kernels = Dispatch::detect();
                 // Absent branches keep one dummy logit per row so the rows zip uniformly.
                 let per_row: Vec<actionmap_core::Result<[f64; 3]>> = cache
                     .lt
@@ -368,9 +379,9 @@ impl Model {
                     .enumerate()
                     .map(|(r, ((lt, lr), lg))| {
                         let target = s.target(&batch.actions[r * dim..][..dim])?;
-                        let ct = loss::soft_cross_entropy_grad(lt, &target.trans, scale)?;
+                        let ct = kernels.soft_cross_entropy_grad(lt, &target.trans, scale)?;
                         let cr = match &target.rot {
-                            Some(q) if nr > 0 => loss::soft_cross_entropy_grad(lr, q, scale)?,
+                            Some(q) if nr > 0 => kernels.soft_cross_entropy_grad(lr, q, scale)?,
                             _ => 0.0,
                         };
                         let cg = match target.grip {
@@ -435,6 +446,7 @@ impl Model {
             self.p(param, Kind::Weight),
             self.p(param, Kind::Bias),
             y,
+            self.precision,
         );
     }
 
@@ -459,6 +471,7 @@ struct Backward<'a> {
     spec: &'a HeadSpec,
     tensors: &'a [TensorEntry],
     sink: &'a mut dyn Grads,
+    precision: Precision,
 }
 
 impl Backward<'_> {
@@ -468,11 +481,18 @@ impl Backward<'_> {
 
     /// The backward pass of the head `spec` (its `tensors`) from the output gradients in
     /// `cache` (after `output_grad`), gradients into `sink`.
-    fn run(spec: &HeadSpec, tensors: &[TensorEntry], sink: &mut dyn Grads, cache: &mut Cache) {
+    fn run(
+        spec: &HeadSpec,
+        tensors: &[TensorEntry],
+        sink: &mut dyn Grads,
+        precision: Precision,
+        cache: &mut Cache,
+    ) {
         Backward {
             spec,
             tensors,
             sink,
+            precision,
         }
         .pass(cache);
     }
@@ -481,11 +501,12 @@ impl Backward<'_> {
         let s = self.spec;
         let (h, d) = (s.in_dim as usize, s.hidden as usize);
         let rows = cache.out.len() / d;
-        let mut dout = vec![0.0f32; rows * d];
+        let [mut dout, mut dh, mut du, mut dln0] = std::mem::take(&mut cache.back);
+        zeroed(&mut dout, rows * d);
         match s.kind {
             HeadKind::Heatmap => {
                 let th = s.trans_hidden as usize;
-                let mut dh = vec![0.0f32; rows * th];
+                zeroed(&mut dh, rows * th);
                 self.branch(
                     Param::TransOut,
                     Param::TransHidden,
@@ -496,8 +517,7 @@ impl Backward<'_> {
                     &mut dout,
                 );
                 if s.rot_grid.is_some() {
-                    let rh = s.rot_hidden as usize;
-                    let mut dh = vec![0.0f32; rows * rh];
+                    zeroed(&mut dh, rows * s.rot_hidden as usize);
                     self.branch(
                         Param::RotOut,
                         Param::RotHidden,
@@ -513,17 +533,17 @@ impl Backward<'_> {
                 }
             }
             HeadKind::Regression => {
-                let mut don = vec![0.0f32; rows * d];
-                self.linear(Param::Out, &cache.lg, &cache.on, Some((&mut don, false)));
+                zeroed(&mut dh, rows * d);
+                self.linear(Param::Out, &cache.lg, &cache.on, Some((&mut dh, false)));
                 let dx = Some((dout.as_mut_slice(), true));
-                self.norm(Param::OutNorm, &don, &cache.norm_out, dx);
+                self.norm(Param::OutNorm, &dh, &cache.norm_out, dx);
             }
         }
         // Residual blocks, last first: a' = a + relu(W LN(a) + b).
         cache.tmp.resize(rows * d, 0.0);
         for (i, bc) in cache.blocks.iter().enumerate().rev() {
             let i = i as u8;
-            let mut du = dout.clone();
+            du.clone_from(&dout);
             layers::relu_backward(&mut du, &bc.v);
             let dx = Some((cache.tmp.as_mut_slice(), false));
             self.linear(Param::BlockLinear(i), &du, &bc.ln, dx);
@@ -532,11 +552,12 @@ impl Backward<'_> {
         }
         // Input projection and LayerNorm.
         layers::relu_backward(&mut dout, &cache.a0);
-        let mut dln0 = vec![0.0f32; rows * h];
+        zeroed(&mut dln0, rows * h);
         self.linear(Param::InProj, &dout, &cache.ln0, Some((&mut dln0, false)));
         if s.input == InputMode::PerObservation {
-            let mut dx0 = vec![0.0f32; rows * h];
-            self.norm(Param::InNorm, &dln0, &cache.norm0, Some((&mut dx0, false)));
+            let dx0 = &mut du;
+            zeroed(dx0, rows * h);
+            self.norm(Param::InNorm, &dln0, &cache.norm0, Some((dx0, false)));
             let e = self.find(Param::SlotEmbed, Kind::Weight);
             let range = e.offset..e.offset + e.len();
             let (_, de) = self.sink.open(range.clone());
@@ -551,6 +572,7 @@ impl Backward<'_> {
         } else {
             self.norm(Param::InNorm, &dln0, &cache.norm0, None);
         }
+        cache.back = [dout, dh, du, dln0];
     }
 
     /// Backward of the Linear `param` (`y = x W^T + b`, `x: [rows, i]`): its weight and bias
@@ -562,16 +584,17 @@ impl Backward<'_> {
         // is complete.
         if let Some((dx, add)) = dx {
             let wp = &self.sink.params()[w.offset..w.offset + w.len()];
-            layers::linear_input_grad(dy, wp, i, dx, add);
+            layers::linear_input_grad(dy, wp, i, dx, add, self.precision);
         }
         let range = b.offset..b.offset + b.len();
         layers::bias_grad(dy, self.sink.open(range.clone()).1);
         self.sink.close(range);
         let tile = self.sink.tile_rows(o, i).max(1);
+        let grad = layers::WeightGrad::new(x, i, self.precision);
         for first in (0..o).step_by(tile) {
             let out = first..(first + tile).min(o);
             let range = w.offset + out.start * i..w.offset + out.end * i;
-            layers::weight_grad(dy, o, x, i, out, self.sink.open(range.clone()).1);
+            grad.tile(dy, o, out, self.sink.open(range.clone()).1);
             self.sink.close(range);
         }
     }
@@ -611,6 +634,12 @@ impl Backward<'_> {
         layers::relu_backward(dh, hidden);
         self.linear(hid_p, dh, trunk, Some((dout, true)));
     }
+}
+
+/// `v` as `n` zeros, its allocation kept.
+fn zeroed(v: &mut Vec<f32>, n: usize) {
+    v.clear();
+    v.resize(n, 0.0);
 }
 
 /// The table entry of a tensor, if the head has it.

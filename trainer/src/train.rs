@@ -149,6 +149,8 @@ pub fn fit(ds: &Dataset, cfg: &FitConfig) -> Result<Fitted, TrainError> {
             }
         }
     };
+    // Not part of the checkpoint: a resumed fit may change it.
+    model.precision = cfg.precision;
     let mut sampler = Sampler {
         order,
         cursor,

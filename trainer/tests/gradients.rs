@@ -66,7 +66,7 @@ fn data(spec: &HeadSpec, b: usize, seed: u64) -> Data {
     for r in 0..rows {
         for (i, n) in spec.norm.iter().enumerate() {
             if Some(i) == spec.layout.grip() {
-                actions.push(if (r + seed as usize) % 2 == 0 {
+                actions.push(if (r + seed as usize).is_multiple_of(2) {
                     -1.0
                 } else {
                     1.0

@@ -6,6 +6,7 @@ mod common;
 use actionmap_core::spec::HeadKind;
 use actionmap_host::synthetic::Synthetic;
 use actionmap_host::Dataset;
+use actionmap_trainer::bf16::Precision;
 use actionmap_trainer::eval::{evaluate, predict};
 use actionmap_trainer::{fit, FitConfig};
 use tempfile::TempDir;
@@ -168,5 +169,64 @@ fn same_seed_same_curve() {
         )
         .unwrap();
         assert_ne!(bits(&a.curve), bits(&c.curve));
+    }
+}
+
+/// `--precision bf16` follows f32's loss curve from the same seed: the training losses of
+/// every stretch of 50 steps and every validation within 5 % of f32's, and the head learns as
+/// well; its products are bf16's (the curves are not f32's bits).
+#[test]
+fn bf16_products_follow_the_f32_curve() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = dataset(&dir);
+    for kind in [HeadKind::Heatmap, HeadKind::Regression] {
+        let cfg = FitConfig {
+            eval_every: 50,
+            ..config(kind, 300)
+        };
+        let f32_fit = fit(&ds, &cfg).unwrap();
+        let bf16_fit = fit(
+            &ds,
+            &FitConfig {
+                precision: Precision::Bf16,
+                ..cfg.clone()
+            },
+        )
+        .unwrap();
+        let (a, b) = (&f32_fit.curve, &bf16_fit.curve);
+        assert_eq!(a.len(), b.len());
+        assert!(
+            a.iter().zip(b).any(|(p, q)| p.train != q.train),
+            "{kind:?}: bf16 trained f32's bits"
+        );
+        for (pa, pb) in a.chunks(50).zip(b.chunks(50)) {
+            let mean = |c: &[actionmap_trainer::CurvePoint]| {
+                c.iter().map(|p| p.train).sum::<f64>() / c.len() as f64
+            };
+            let (ma, mb) = (mean(pa), mean(pb));
+            assert!(
+                (mb - ma).abs() <= 0.05 * ma,
+                "{kind:?}: steps {}..: {ma} (f32) vs {mb} (bf16)",
+                pa[0].step
+            );
+        }
+        for (pa, pb) in a.iter().zip(b).filter(|(p, _)| p.val.is_some()) {
+            let (va, vb) = (pa.val.unwrap(), pb.val.unwrap());
+            assert!(
+                (vb - va).abs() <= 0.05 * va,
+                "{kind:?}: validation at {}: {va} vs {vb}",
+                pa.step
+            );
+        }
+        // Evaluated as the weights file serves them: f32 products.
+        let mae = |m: &actionmap_trainer::model::Model| {
+            let mut m = m.clone();
+            m.precision = Precision::F32;
+            let r = evaluate(&m, &ds, &f32_fit.split.val, 64).unwrap();
+            r.mae[..3].iter().sum::<f64>() / 3.0
+        };
+        let (ea, eb) = (mae(&f32_fit.model), mae(&bf16_fit.model));
+        eprintln!("{kind:?}: validation MAE f32 {ea:.5}, bf16 {eb:.5}");
+        assert!(eb <= 1.1 * ea + 1e-3, "{kind:?}: bf16 MAE {eb} vs f32 {ea}");
     }
 }

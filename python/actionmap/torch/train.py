@@ -172,7 +172,12 @@ def main(argv=None) -> int:
             torch.cuda.set_device(device)
         dist.init_process_group(backend, timeout=datetime.timedelta(minutes=10))
     try:
-        return train(a, rank, world, device)
+        code = train(a, rank, world, device)
+        if world > 1:
+            # Rank 1 is done long before rank 0 has written the weights; tearing its gloo
+            # threads down while rank 0 still talked to the group aborted it now and then.
+            dist.barrier()
+        return code
     except ActionMapError as e:
         print(f"actionmap.torch.train: {e}", file=sys.stderr)
         return 1

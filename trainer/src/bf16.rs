@@ -1,0 +1,391 @@
+//! The products of `trainer fit --precision bf16`: operands rounded to bf16, sums in f32.
+//!
+//! What `torch.autocast(bfloat16)` does to a Linear on a CPU, but with f32 outputs: every
+//! Linear's three products (forward, input gradient, weight gradient) round both operands to
+//! bf16 as they are packed and sum the exact products in f32, 64 per `vdpbf16ps` where the CPU
+//! has `avx512_bf16`, twice the f32 FMA's rate. Parameters, AdamW's moments, the loss and
+//! every other pass stay f32. Each output element's sum runs in a fixed order (depth blocks of
+//! [`KC`] in order, then the tile), so the result does not depend on the thread count.
+//!
+//! | product | left operand, pairs read in place | right operand, packed in panels of `NR` columns |
+//! |---|---|---|
+//! | [`linear`]: `y += x W^T` | `x`'s rows | `W^T`, [`G`] columns per task, transposed in registers |
+//! | [`input_grad`]: `dx (+)= dy W` | `dy`'s rows, [`KC`] columns at a time | `W`'s rows, interleaved |
+//! | [`WeightGrad`]: `dW = dy^T x` | `dy`'s columns, interleaved by rows | `x`'s rows, interleaved |
+//!
+//! The forward product runs one task per [`G`] output columns, each packing its own panels and
+//! writing only its columns; the gradients give each thread a contiguous share of their tile
+//! rows, over which each panel stays in L1.
+//!
+//! ```
+//! use actionmap_trainer::bf16::{self, kernel::Kernel};
+//! // y = x W^T for x = [1, 2] and W = [[3, 4]]: 11.
+//! let mut y = vec![0.0];
+//! bf16::linear(Kernel::detect(), &[1.0, 2.0], 1, 2, &[3.0, 4.0], 1, &mut y);
+//! assert_eq!(y, [11.0]);
+//! ```
+
+pub mod kernel;
+pub mod pack;
+
+use std::cell::RefCell;
+use std::fmt;
+use std::ops::{Deref, DerefMut, Range};
+use std::str::FromStr;
+
+use kernel::{Kernel, Tile, MR, NR};
+use rayon::prelude::*;
+
+/// The arithmetic of the trainer's matrix products.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Precision {
+    /// f32 operands (faer).
+    #[default]
+    F32,
+    /// bf16 operands, f32 sums (this module).
+    Bf16,
+}
+
+impl fmt::Display for Precision {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Precision::F32 => "f32",
+            Precision::Bf16 => "bf16",
+        })
+    }
+}
+
+impl FromStr for Precision {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "f32" => Ok(Precision::F32),
+            "bf16" => Ok(Precision::Bf16),
+            _ => Err(format!("unknown precision {s:?} (f32 or bf16)")),
+        }
+    }
+}
+
+/// Depth block of the products: [`input_grad`]'s `W` rows are 1 MiB of pairs at 1,024
+/// columns, [`linear`]'s panels 32 KiB each.
+pub const KC: usize = 512;
+
+thread_local! {
+    /// Buffers of earlier products, for the next ones: allocating and freeing a megabyte per
+    /// depth block cost the step page faults and TLB shootdowns (14 % of it under KVM).
+    static SPARE: RefCell<Vec<Vec<u32>>> = const { RefCell::new(Vec::new()) };
+}
+
+/// `len` pairs of scratch from the calling thread's spares, back to them when dropped. Its
+/// contents are left over from earlier use: every user writes what it reads.
+struct Buf(Vec<u32>);
+
+impl Buf {
+    fn take(len: usize) -> Buf {
+        let mut v = SPARE.with(|s| s.borrow_mut().pop()).unwrap_or_default();
+        if v.len() >= len {
+            v.truncate(len);
+        } else {
+            v.resize(len, 0);
+        }
+        Buf(v)
+    }
+}
+
+impl Drop for Buf {
+    fn drop(&mut self) {
+        let v = std::mem::take(&mut self.0);
+        SPARE.with(|s| s.borrow_mut().push(v));
+    }
+}
+
+impl Deref for Buf {
+    type Target = [u32];
+    fn deref(&self) -> &[u32] {
+        &self.0
+    }
+}
+
+impl DerefMut for Buf {
+    fn deref_mut(&mut self) -> &mut [u32] {
+        &mut self.0
+    }
+}
+
+/// A right operand in panels of `NR` columns: panel `j` is `[kps][NR]` pairs, zero past the
+/// matrix.
+struct Panels {
+    data: Buf,
+    kps: usize,
+    n: usize,
+}
+
+impl Panels {
+    fn count(&self) -> usize {
+        self.n.div_ceil(NR)
+    }
+
+    fn panel(&self, j: usize) -> &[u32] {
+        &self.data[j * self.kps * NR..][..self.kps * NR]
+    }
+
+    /// `n` columns of `kps` pairs, panel `j` written by `fill(j, panel)`, in parallel or not.
+    fn build(
+        kps: usize,
+        n: usize,
+        parallel: bool,
+        fill: impl Fn(usize, &mut [u32]) + Sync,
+    ) -> Panels {
+        let mut data = Buf::take(n.div_ceil(NR) * kps * NR);
+        if kps > 0 {
+            if parallel {
+                data.par_chunks_mut(kps * NR)
+                    .enumerate()
+                    .for_each(|(j, d)| fill(j, d));
+            } else {
+                data.chunks_mut(kps * NR)
+                    .enumerate()
+                    .for_each(|(j, d)| fill(j, d));
+            }
+        }
+        Panels { data, kps, n }
+    }
+
+    /// `B(p, c) = pair(s[2p][cols[c]], s[2p + 1][cols[c]])` for `s` row-major `[depth, ld]`.
+    fn from_rows(
+        k: Kernel,
+        s: &[f32],
+        depth: usize,
+        ld: usize,
+        cols: Range<usize>,
+        parallel: bool,
+    ) -> Panels {
+        Panels::build(depth.div_ceil(2), cols.len(), parallel, |j, panel| {
+            let c = cols.start + j * NR..(cols.start + j * NR + NR).min(cols.end);
+            for (p, d) in panel.chunks_exact_mut(NR).enumerate() {
+                let even = &s[2 * p * ld..][c.clone()];
+                let odd = (2 * p + 1 < depth).then(|| &s[(2 * p + 1) * ld..][c.clone()]);
+                k.interleave(even, odd, d);
+                d[c.len()..].fill(0);
+            }
+        })
+    }
+
+    /// `B(p, c) = pair(s[c][2p], s[c][2p + 1])` for `s` row-major `[n, stride]`, its first
+    /// `depth` columns: `s^T`.
+    fn from_cols(k: Kernel, s: &[f32], n: usize, stride: usize, depth: usize) -> Panels {
+        Panels::build(depth.div_ceil(2), n, false, |j, panel| {
+            k.pairs_t(s, stride, depth, j * NR..(j * NR + NR).min(n), panel);
+        })
+    }
+}
+
+/// `x`'s rows as pairs, `rs = kps` apart, zero rows up to a whole tile.
+fn row_pairs(k: Kernel, x: &[f32], rows: usize, width: usize, stride: usize) -> Buf {
+    let kps = width.div_ceil(2);
+    let mut a = Buf::take(rows.div_ceil(MR) * MR * kps);
+    a.par_chunks_mut(kps).enumerate().for_each(|(r, d)| {
+        if r < rows {
+            k.pairs(&x[r * stride..][..width], d);
+        } else {
+            d.fill(0);
+        }
+    });
+    a
+}
+
+/// `c[:, col0..] += A B` over the pairs `p0..p0 + b.kps` of `A` ([`row_pairs`], `kps` per
+/// row) for every tile row; `c` is one task's columns.
+#[allow(clippy::too_many_arguments)]
+fn tiles(
+    k: Kernel,
+    a: &[u32],
+    kps: usize,
+    p0: usize,
+    b: &Panels,
+    rows: usize,
+    c: &Columns<'_>,
+    col0: usize,
+) {
+    let mut t: Tile = [[0.0; NR]; MR];
+    for m in 0..rows.div_ceil(MR) {
+        for j in 0..b.count() {
+            k.tile(&a[m * MR * kps + p0..], kps, 1, b.panel(j), b.kps, &mut t);
+            let out = col0 + j * NR..col0 + (j * NR + NR).min(b.n);
+            for (r, row) in (m * MR..rows).zip(&t) {
+                // SAFETY: the caller's task alone writes these columns.
+                let cr = unsafe { c.row(r, out.clone()) };
+                for (v, &d) in cr.iter_mut().zip(row) {
+                    *v += d;
+                }
+            }
+        }
+    }
+}
+
+/// Output columns of one task: four panels, 128 KiB of pairs per depth block.
+pub const G: usize = 4 * NR;
+
+/// `y += x W^T` for `x: [rows, i]`, `W: [o, i]`, `y: [rows, o]`.
+///
+/// One task per [`G`] output columns packs its own panels of `W^T` and writes only its columns
+/// of `y`: the product's only fork, and no packing shared between threads.
+pub fn linear(k: Kernel, x: &[f32], rows: usize, i: usize, w: &[f32], o: usize, y: &mut [f32]) {
+    if rows == 0 || o == 0 || i == 0 {
+        return;
+    }
+    let kps = i.div_ceil(2);
+    let a = row_pairs(k, x, rows, i, i);
+    let y = Columns::new(y, o);
+    (0..o.div_ceil(G)).into_par_iter().for_each(|g| {
+        let cols = g * G..(g * G + G).min(o);
+        for p0 in (0..kps).step_by(KC / 2) {
+            let depth = KC.min(i - 2 * p0);
+            let b = Panels::from_cols(k, &w[cols.start * i + 2 * p0..], cols.len(), i, depth);
+            tiles(k, &a, kps, p0, &b, rows, &y, cols.start);
+        }
+    });
+}
+
+/// `dx (+)= dy W` for `dy: [rows, o]`, `W: [o, i]`, `dx: [rows, i]`; `add` accumulates.
+///
+/// Over depth blocks of [`KC`]: `dy`'s block and `W`'s rows packed by all threads, then each
+/// thread adds the block's product to its [`share`] of `dx`'s rows. (One task per column group
+/// packing its own panels, as [`linear`] runs, was 10 % slower here.)
+#[allow(clippy::too_many_arguments)]
+pub fn input_grad(
+    k: Kernel,
+    dy: &[f32],
+    rows: usize,
+    w: &[f32],
+    o: usize,
+    i: usize,
+    dx: &mut [f32],
+    add: bool,
+) {
+    if !add {
+        dx.fill(0.0);
+    }
+    if rows == 0 || i == 0 {
+        return;
+    }
+    let per = share(rows);
+    for k0 in (0..o).step_by(KC) {
+        let kn = KC.min(o - k0);
+        let (a, kps) = (row_pairs(k, &dy[k0..], rows, kn, o), kn.div_ceil(2));
+        let b = Panels::from_rows(k, &w[k0 * i..(k0 + kn) * i], kn, i, 0..i, true);
+        dx.par_chunks_mut(per * MR * i)
+            .enumerate()
+            .for_each(|(s, xs)| {
+                let mut t: Tile = [[0.0; NR]; MR];
+                for j in 0..b.count() {
+                    let cols = j * NR..(j * NR + NR).min(i);
+                    for (m, xs) in xs.chunks_mut(MR * i).enumerate() {
+                        let m = s * per + m;
+                        k.tile(&a[m * MR * kps..], kps, 1, b.panel(j), kps, &mut t);
+                        for (xr, row) in xs.chunks_exact_mut(i).zip(&t) {
+                            for (v, &d) in xr[cols.clone()].iter_mut().zip(row) {
+                                *v += d;
+                            }
+                        }
+                    }
+                }
+            });
+    }
+}
+
+/// A row-major matrix whose column ranges tasks write, each its own.
+struct Columns<'a> {
+    ptr: *mut f32,
+    rows: usize,
+    ld: usize,
+    _y: std::marker::PhantomData<&'a mut [f32]>,
+}
+
+// SAFETY: `Columns` hands out rows of disjoint column ranges only (the callers' contract).
+unsafe impl Sync for Columns<'_> {}
+
+impl<'a> Columns<'a> {
+    fn new(y: &'a mut [f32], ld: usize) -> Self {
+        Columns {
+            ptr: y.as_mut_ptr(),
+            rows: y.len() / ld,
+            ld,
+            _y: std::marker::PhantomData,
+        }
+    }
+
+    /// Columns `cols` of row `r`.
+    ///
+    /// # Safety
+    /// No other live slice from this `Columns` overlaps them.
+    #[allow(clippy::mut_from_ref)]
+    unsafe fn row(&self, r: usize, cols: Range<usize>) -> &mut [f32] {
+        assert!(r < self.rows && cols.start <= cols.end && cols.end <= self.ld);
+        // SAFETY: in bounds (checked), exclusive by the caller's contract, and the borrow of
+        // `y` in `new` outlives `self`.
+        unsafe {
+            std::slice::from_raw_parts_mut(self.ptr.add(r * self.ld + cols.start), cols.len())
+        }
+    }
+}
+
+/// Tiles of `MR` rows each thread takes of `rows`: one contiguous share per thread, so that
+/// it walks the right operand's panels once, each panel staying in L1 over its share's tiles.
+fn share(rows: usize) -> usize {
+    rows.div_ceil(MR)
+        .div_ceil(rayon::current_num_threads())
+        .max(1)
+}
+
+/// The weight gradients of one Linear, `dW = dy^T x`, in tiles of output rows: `x` packed once.
+pub struct WeightGrad {
+    k: Kernel,
+    x: Panels,
+    rows: usize,
+}
+
+impl WeightGrad {
+    /// For the Linear whose input was `x: [rows, i]`.
+    pub fn new(k: Kernel, x: &[f32], rows: usize, i: usize) -> WeightGrad {
+        WeightGrad {
+            k,
+            x: Panels::from_rows(k, x, rows, i, 0..i, true),
+            rows,
+        }
+    }
+
+    /// `dw = dy[:, out]^T x` for `dy: [rows, o]`, `dw: [out.len(), i]`.
+    pub fn tile(&self, dy: &[f32], o: usize, out: Range<usize>, dw: &mut [f32]) {
+        let (k, i, rows) = (self.k, self.x.n, self.rows);
+        let (m, kps) = (out.len(), self.x.kps);
+        if kps == 0 {
+            dw.fill(0.0);
+            return;
+        }
+        let width = m.div_ceil(MR) * MR;
+        let mut a = Buf::take(kps * width);
+        a.par_chunks_mut(width).enumerate().for_each(|(p, d)| {
+            let even = &dy[2 * p * o..][out.clone()];
+            let odd = (2 * p + 1 < rows).then(|| &dy[(2 * p + 1) * o..][out.clone()]);
+            k.interleave(even, odd, d);
+            d[m..].fill(0);
+        });
+        let per = share(m);
+        dw.par_chunks_mut(per * MR * i)
+            .enumerate()
+            .for_each(|(s, ws)| {
+                let mut t: Tile = [[0.0; NR]; MR];
+                for j in 0..self.x.count() {
+                    let cols = j * NR..(j * NR + NR).min(i);
+                    for (r, ws) in ws.chunks_mut(MR * i).enumerate() {
+                        let r = s * per + r;
+                        k.tile(&a[r * MR..], 1, width, self.x.panel(j), kps, &mut t);
+                        for (wr, row) in ws.chunks_exact_mut(i).zip(&t) {
+                            wr[cols.clone()].copy_from_slice(&row[..cols.len()]);
+                        }
+                    }
+                }
+            });
+    }
+}
