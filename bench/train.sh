@@ -6,7 +6,8 @@
 # and peak RSS against params + AdamW moments + activations + one gradient tile. Then the
 # training step against PyTorch at the published shape (input 512, trunk 1024, branches
 # 1024 / 512, 48x48x24 + 24^3, batch 64 x 8, 68 M parameters): `trainer`'s step (the throughput
-# example, no GEMM probe; products split over every core, run on those free at its start) and the
+# example, no GEMM probe; products split over every core, run on those free at its start; f32
+# and `--precision bf16`, the latter only where the CPU has avx512_bf16) and the
 # package's PyTorch module (python/bench/train_torch.py, f32 and bf16 autocast, 2 threads, fused
 # AdamW; bf16 only on a CPU with bf16 instructions; f32 on one thread as a reference) alternate,
 # one process each per round, ROUNDS rounds; the table gives the medians over rounds of each
@@ -46,14 +47,16 @@ side() {
         1) "$py" python/bench/train_torch.py --dtype f32 --steps "$steps" ;;
         2) "$py" python/bench/train_torch.py --dtype bf16 --steps "$steps" ;;
         3) "$py" python/bench/train_torch.py --dtype f32 --threads 1 --steps "$steps" ;;
+        4) "$bin" published "$steps" --no-probe --bf16 ;;
     esac
 }
-# PyTorch emulates bf16 autocast on a CPU without bf16 instructions (minutes a step): that side
-# is skipped there, and the report leaves its rows out.
-sides=(0 1 2 3)
+# PyTorch emulates bf16 autocast on a CPU without bf16 instructions (minutes a step), and the
+# trainer's bf16 products fall back to portable code: both bf16 sides are skipped there, and
+# the report leaves their rows out.
+sides=(0 1 2 3 4)
 if ! grep -qwE 'avx512_bf16|amx_bf16' /proc/cpuinfo; then
     sides=(0 1 3)
-    echo "no avx512_bf16 / amx_bf16 on this CPU: the PyTorch bf16 autocast side is skipped" >&2
+    echo "no avx512_bf16 / amx_bf16 on this CPU: the bf16 sides (PyTorch autocast, trainer --precision bf16) are skipped" >&2
 fi
 for load in quiet loaded; do
     if [[ $load == loaded ]]; then

@@ -33,7 +33,7 @@ pub fn soft_cross_entropy(z: &[f32], q: &Blob) -> Result<f32> {
 
 /// Replaces `z` by `e^(z - m)` and returns the sum, in the lane order of [`exp_sum_shifted`]
 /// (so the gradient's normalizer is exactly the loss's).
-#[inline]
+#[inline(always)]
 fn exp_in_place_sum(z: &mut [f32], m: f32) -> f32 {
     // A plain map loop, so the exponential vectorizes; the sum is a second pass over data
     // still in cache.
@@ -61,7 +61,9 @@ fn exp_sum_shifted(z: &[f32], m: f32) -> f32 {
 
 /// Soft cross-entropy of `z` against `q`; overwrites `z` with `scale * (softmax(z) - q)`, the
 /// gradient of `scale * CE` (use `scale = 1 / (batch * slots)` for the published mean).
-#[inline]
+/// Always inlined, with its passes, so that a caller compiled for wider vectors (the host's
+/// dispatched copy) vectorizes them for those.
+#[inline(always)]
 pub fn soft_cross_entropy_grad(z: &mut [f32], q: &Blob, scale: f32) -> Result<f32> {
     let m = math::max_finite(z, What::Logits)?;
     let qz = q.dot_shifted(z, m)?;

@@ -178,7 +178,7 @@ pub fn lane_max(z: &[f32]) -> Option<f32> {
 
 /// The largest element, or [`Error::NonFinite`] naming the first NaN or infinity.
 /// An empty slice gives `-inf`.
-#[inline]
+#[inline(always)]
 pub fn max_finite(z: &[f32], what: What) -> Result<f32> {
     lane_max(z).ok_or_else(|| first_non_finite(z, what))
 }
@@ -195,7 +195,7 @@ pub fn check_finite(z: &[f32], what: What) -> Result<()> {
 }
 
 /// Sum of the elements, in eight lanes.
-#[inline]
+#[inline(always)]
 pub fn sum(z: &[f32]) -> f32 {
     let mut lanes = Lanes::default();
     lanes.add(z);

@@ -205,7 +205,7 @@ impl Blob {
 
     /// `sum_b q(b) (z(b) - shift)`: with `shift = max z` it stays exact for huge logits, since
     /// `q` sums to 1.
-    #[inline]
+    #[inline(always)]
     pub fn dot_shifted(&self, z: &[f32], shift: f32) -> Result<f32> {
         self.check_len(z.len())?;
         let fz = self.factor(2);
@@ -240,7 +240,7 @@ impl Blob {
 
     /// `z = scale * (a * z - q)` without materializing `q`, row by row (vectorizable): the
     /// soft cross-entropy's gradient from `a * z = softmax(z)`.
-    #[inline]
+    #[inline(always)]
     pub fn sub_from_scaled(&self, z: &mut [f32], a: f32, scale: f32) -> Result<()> {
         self.check_len(z.len())?;
         let fz = self.factor(2);

@@ -1,9 +1,11 @@
 """The table of `bench/train.sh`'s training-step comparison, from its raw lines: load, side
 name, parameters, seconds per step, then (trainer) GFLOP/s, GEMM rate, % of GEMM, peak RSS,
-budget or (PyTorch) peak RSS. Medians over rounds; ratios against the trainer's row. Exits 1
-if a target of issue #11 is missed: the trainer's step at least 2x PyTorch f32's and 1.7x
-PyTorch bf16 autocast's on the quiet machine, 1.5x PyTorch f32's with one core busy, and its
-peak RSS at most 0.5x each PyTorch side's.
+budget or (PyTorch) peak RSS. Medians over rounds; each PyTorch side's ratios against the
+trainer's row of the same precision (`trainer fit --precision bf16` against autocast, f32
+otherwise; the f32 row where the bf16 one is absent). Exits 1 if a target of issue #11 is
+missed: the trainer's step at least 2x PyTorch f32's and 1.7x PyTorch bf16 autocast's on the
+quiet machine, 1.5x PyTorch f32's with one core busy, and its peak RSS at most 0.5x each
+PyTorch side's.
 
     python python/bench/train_report.py RAW
 """
@@ -12,11 +14,15 @@ import statistics
 import sys
 
 TRAINER = "published"
+TRAINER_BF16 = "published bf16"
 # PyTorch on one thread: a reference, not a target (what a user who sets
 # torch.set_num_threads(1) under load gets); neither its speed nor its RSS is checked.
 REFERENCE = "torch f32 1t"
-SIDES = {TRAINER: "trainer (f32)", "torch f32": "PyTorch f32", "torch bf16": "PyTorch bf16",
+SIDES = {TRAINER: "trainer (f32)", TRAINER_BF16: "trainer (--precision bf16)",
+         "torch f32": "PyTorch f32", "torch bf16": "PyTorch bf16",
          REFERENCE: "PyTorch f32, 1 thread"}
+# Which trainer row each PyTorch side is held against.
+PEER = {"torch bf16": TRAINER_BF16}
 # The least speed-up of the trainer over each side, per load; a side absent from the run (bf16
 # on a CPU without bf16 instructions) is not checked.
 SPEED_UP = {("quiet", "torch f32"): 2.0, ("quiet", "torch bf16"): 1.7,
@@ -37,21 +43,25 @@ def main() -> None:
                 by_side.setdefault(r[1], []).append(r)
         if TRAINER not in by_side:
             continue
-        # The trainer's line has its peak RSS second to last, PyTorch's last.
+        # The trainer's lines have their peak RSS second to last, PyTorch's last.
+        ours = (TRAINER, TRAINER_BF16)
         med = {k: (statistics.median(float(r[3]) for r in v),
-                   statistics.median(float(r[-2] if k == TRAINER else r[-1]) for r in v),
+                   statistics.median(float(r[-2] if k in ours else r[-1]) for r in v),
                    v[0][2], len(v)) for k, v in by_side.items()}
-        mine = med[TRAINER]
         for k, name in SIDES.items():
             if k not in med:
                 continue
+            peer = PEER.get(k, TRAINER)
+            peer = peer if peer in med else TRAINER
+            mine = med[peer]
             step, rss, params, n = med[k]
-            up = "" if k == TRAINER else f"{step / mine[0]:.2f}x"
-            ratio = "" if k == TRAINER else f"{mine[1] / rss:.2f}"
+            up = "" if k in ours else f"{step / mine[0]:.2f}x ({SIDES[peer]})"
+            ratio = "" if k in ours else f"{mine[1] / rss:.2f}"
             print(f"| {load} | {name} ({n} rounds) | {params} | {step:.3f} | {rss:.0f} | {up} "
                   f"| {ratio} |")
-            if k == TRAINER:
+            if k in ours:
                 continue
+            name = f"{name}, {SIDES[peer]}"
             want = SPEED_UP.get((load, k))
             if want is not None:
                 line = f"{load}, against {name}: {step / mine[0]:.2f}x (target >= {want:g}x)"
