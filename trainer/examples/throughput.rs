@@ -40,7 +40,7 @@ fn gemm_probe(bf16: bool) -> impl FnMut() -> f64 {
     move || {
         let t = Instant::now();
         if bf16 {
-            b16::linear(Kernel::detect(), &a, m, k, &b, n, &mut c);
+            b16::linear(Kernel::detect(), &a, m, k, &b, n, None, &mut c);
         } else {
             gemm(&mut c, M::new(&a, m, k), M::new(&b, k, n), false);
         }

@@ -19,10 +19,10 @@
 //!
 //! ```
 //! use actionmap_trainer::bf16::{self, kernel::Kernel};
-//! // y = x W^T for x = [1, 2] and W = [[3, 4]]: 11.
+//! // y = b + x W^T for x = [1, 2], W = [[3, 4]] and b = [0.5]: 11.5.
 //! let mut y = vec![0.0];
-//! bf16::linear(Kernel::detect(), &[1.0, 2.0], 1, 2, &[3.0, 4.0], 1, &mut y);
-//! assert_eq!(y, [11.0]);
+//! bf16::linear(Kernel::detect(), &[1.0, 2.0], 1, 2, &[3.0, 4.0], 1, Some(&[0.5]), &mut y);
+//! assert_eq!(y, [11.5]);
 //! ```
 
 pub mod kernel;
@@ -195,7 +195,8 @@ fn row_pairs(k: Kernel, x: &[f32], rows: usize, width: usize, stride: usize) -> 
 }
 
 /// `c[:, col0..] += A B` over the pairs `p0..p0 + b.kps` of `A` ([`row_pairs`], `kps` per
-/// row) for every tile row; `c` is one task's columns.
+/// row) for every tile row, or with `start` (`c`'s width), `c[:, col0..] = start + A B`; `c`
+/// is one task's columns.
 #[allow(clippy::too_many_arguments)]
 fn tiles(
     k: Kernel,
@@ -206,6 +207,7 @@ fn tiles(
     rows: usize,
     c: &Columns<'_>,
     col0: usize,
+    start: Option<&[f32]>,
 ) {
     let mut t: Tile = [[0.0; NR]; MR];
     for m in 0..rows.div_ceil(MR) {
@@ -215,8 +217,17 @@ fn tiles(
             for (r, row) in (m * MR..rows).zip(&t) {
                 // SAFETY: the caller's task alone writes these columns.
                 let cr = unsafe { c.row(r, out.clone()) };
-                for (v, &d) in cr.iter_mut().zip(row) {
-                    *v += d;
+                match start {
+                    Some(s) => {
+                        for ((v, &d), &s) in cr.iter_mut().zip(row).zip(&s[out.clone()]) {
+                            *v = s + d;
+                        }
+                    }
+                    None => {
+                        for (v, &d) in cr.iter_mut().zip(row) {
+                            *v += d;
+                        }
+                    }
                 }
             }
         }
@@ -226,12 +237,31 @@ fn tiles(
 /// Output columns of one task: four panels, 128 KiB of pairs per depth block.
 pub const G: usize = 4 * NR;
 
-/// `y += x W^T` for `x: [rows, i]`, `W: [o, i]`, `y: [rows, o]`.
+/// `y = b + x W^T` for `x: [rows, i]`, `W: [o, i]`, `b: [o]`, `y: [rows, o]`; without `b`,
+/// `y += x W^T`.
 ///
 /// One task per [`G`] output columns packs its own panels of `W^T` and writes only its columns
-/// of `y`: the product's only fork, and no packing shared between threads.
-pub fn linear(k: Kernel, x: &[f32], rows: usize, i: usize, w: &[f32], o: usize, y: &mut [f32]) {
-    if rows == 0 || o == 0 || i == 0 {
+/// of `y`: the product's only fork, and no packing shared between threads. The bias goes in
+/// with the first depth block's sums, `(b + s1) + s2` as if `y` had held it (no pass over `y`
+/// to write it first, none to read it back).
+#[allow(clippy::too_many_arguments)]
+pub fn linear(
+    k: Kernel,
+    x: &[f32],
+    rows: usize,
+    i: usize,
+    w: &[f32],
+    o: usize,
+    b: Option<&[f32]>,
+    y: &mut [f32],
+) {
+    if rows == 0 || o == 0 {
+        return;
+    }
+    if i == 0 {
+        if let Some(b) = b {
+            y.chunks_exact_mut(o).for_each(|r| r.copy_from_slice(b));
+        }
         return;
     }
     let kps = i.div_ceil(2);
@@ -241,8 +271,9 @@ pub fn linear(k: Kernel, x: &[f32], rows: usize, i: usize, w: &[f32], o: usize, 
         let cols = g * G..(g * G + G).min(o);
         for p0 in (0..kps).step_by(KC / 2) {
             let depth = KC.min(i - 2 * p0);
-            let b = Panels::from_cols(k, &w[cols.start * i + 2 * p0..], cols.len(), i, depth);
-            tiles(k, &a, kps, p0, &b, rows, &y, cols.start);
+            let panels = Panels::from_cols(k, &w[cols.start * i + 2 * p0..], cols.len(), i, depth);
+            let start = if p0 == 0 { b } else { None };
+            tiles(k, &a, kps, p0, &panels, rows, &y, cols.start, start);
         }
     });
 }

@@ -90,12 +90,14 @@ pub fn linear(x: &[f32], i: usize, w: &[f32], b: &[f32], y: &mut Vec<f32>, p: Pr
     let rows = x.len() / i;
     let o = b.len();
     y.resize(rows * o, 0.0);
-    // The bias first, then the product accumulated onto it: one pass over `y` fewer than
-    // adding the bias afterwards (the logits are the step's largest tensor).
-    y.par_chunks_mut(o).for_each(|row| row.copy_from_slice(b));
     match p {
-        Precision::F32 => gemm(y, M::new(x, rows, i), M::new(w, o, i).t(), true),
-        Precision::Bf16 => bf16::linear(Kernel::detect(), x, rows, i, w, o, y),
+        Precision::F32 => {
+            // The bias first, then the product accumulated onto it: one pass over `y` fewer
+            // than adding the bias afterwards (the logits are the step's largest tensor).
+            y.par_chunks_mut(o).for_each(|row| row.copy_from_slice(b));
+            gemm(y, M::new(x, rows, i), M::new(w, o, i).t(), true);
+        }
+        Precision::Bf16 => bf16::linear(Kernel::detect(), x, rows, i, w, o, Some(b), y),
     }
 }
 

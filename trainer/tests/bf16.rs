@@ -57,19 +57,35 @@ fn linear_is_the_rounded_product_added_to_y() {
     for kern in Kernel::available() {
         for (rows, i, o) in SHAPES {
             let (x, w) = (data(rows * i, 1), data(o * i, 2));
-            let start = data(rows * o, 3);
+            let (start, bias) = (data(rows * o, 3), data(o, 12));
             let mut y = start.clone();
-            b16::linear(kern, &x, rows, i, &w, o, &mut y);
-            let (mut want, mag) = reference(rows, o, i, |a, d| x[a * i + d], |d, b| w[b * i + d]);
-            want.iter_mut()
+            b16::linear(kern, &x, rows, i, &w, o, None, &mut y);
+            let (want, mag) = reference(rows, o, i, |a, d| x[a * i + d], |d, b| w[b * i + d]);
+            let added: Vec<f64> = want
+                .iter()
                 .zip(&start)
-                .for_each(|(v, &s)| *v += f64::from(s));
+                .map(|(v, &s)| v + f64::from(s))
+                .collect();
             close(
                 &y,
-                &want,
+                &added,
                 &mag,
                 i,
                 &format!("{kern:?} linear {rows}x{i}x{o}"),
+            );
+            // With the bias: whatever `y` held is replaced.
+            b16::linear(kern, &x, rows, i, &w, o, Some(&bias), &mut y);
+            let biased: Vec<f64> = want
+                .iter()
+                .enumerate()
+                .map(|(j, v)| v + f64::from(bias[j % o]))
+                .collect();
+            close(
+                &y,
+                &biased,
+                &mag,
+                i,
+                &format!("{kern:?} linear with bias {rows}x{i}x{o}"),
             );
         }
     }
@@ -132,10 +148,12 @@ fn one_thread_gives_the_same_bits() {
     let (x, w) = (data(rows * i, 9), data(o * i, 10));
     let run = || {
         let mut y = vec![0.0; rows * o];
-        b16::linear(Kernel::detect(), &x, rows, i, &w, o, &mut y);
+        b16::linear(Kernel::detect(), &x, rows, i, &w, o, None, &mut y);
         let mut dx = vec![0.0; rows * i];
         b16::input_grad(Kernel::detect(), &y, rows, &w, o, i, &mut dx, false);
-        (y, dx)
+        let mut dw = vec![0.0; o * i];
+        WeightGrad::new(Kernel::detect(), &x, rows, i).tile(&y, o, 0..o, &mut dw);
+        (y, dx, dw)
     };
     let many = run();
     let one = rayon::ThreadPoolBuilder::new()
