@@ -82,6 +82,23 @@ fn s(p: &Path) -> String {
     p.display().to_string()
 }
 
+/// `--precision bf16` trains a head that loads and serves like any other.
+#[test]
+fn fit_with_bf16_products_writes_a_head_that_evaluates() {
+    let dir = tempfile::tempdir().unwrap();
+    let feats = features(&dir, "reach.safetensors", 16);
+    let head = s(&dir.path().join("bf16.amap"));
+    let mut args = vec!["fit", &feats, "-o", &head, "--precision", "bf16"];
+    args.extend(TINY);
+    ok(&args);
+    let out = ok(&["eval", &head, &feats]);
+    assert!(
+        text(&out.stdout).contains("| decoder |"),
+        "{}",
+        text(&out.stdout)
+    );
+}
+
 #[test]
 fn fit_inspect_eval_predict() {
     let dir = tempfile::tempdir().unwrap();
@@ -310,6 +327,10 @@ fn errors_are_messages_not_panics() {
     fails(
         &["fit", &feats, "-o", &out, "--gripper", "1,1"],
         &["--gripper", "gripper close"],
+    );
+    fails(
+        &["fit", &feats, "-o", &out, "--precision", "f16"],
+        &["--precision", "unknown precision \"f16\" (f32 or bf16)"],
     );
     // A layout that does not fit the actions.
     let mut args = vec!["fit", &feats, "-o", &out, "--layout", "xyz rpy g"];
