@@ -193,3 +193,19 @@ def test_bad_flags_are_clear_errors(features, tmp_path):
                         str(tmp_path / "x.amap"), "--eval-every", "5", "--save-at", "7"],
                        capture_output=True, text=True)
     assert r.returncode == 1 and "--save-at step 7 is not a positive multiple of --eval-every 5" in r.stderr
+
+
+def test_bf16_precision_trains_under_autocast(features, tmp_path):
+    """`--precision bf16` (trainer fit's flag) runs the forward pass and loss under
+    torch.autocast(bfloat16): the ranks stay equal, the head loads, and the weights are not
+    f32's (autocast engaged) yet close to them (same recipe, rounded products)."""
+    runs = {}
+    for precision in ("f32", "bf16"):
+        out = tmp_path / precision
+        torchrun(features, "-o", out / "head.amap", "--steps", "6", "--precision", precision,
+                 "--rank-params", out / "ranks", *FLAGS)
+        r0, r1 = (np.load(out / "ranks" / f"rank{r}.npy") for r in (0, 1))
+        assert np.array_equal(r0, r1)
+        runs[precision] = actionmap.load(out / "head.amap").params_array
+    gap = np.abs(runs["bf16"] - runs["f32"]).max()
+    assert 0 < gap < 0.05, gap

@@ -98,6 +98,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--val-fraction", type=float, help="fraction of each task's episodes held out for validation (default 0.1; the metaworld preset 0.04)")
     p.add_argument("--seed", type=int, help="seed of the split, initialization and batch order (default 0)")
     p.add_argument("--threads", type=int, help="torch and validation threads per process")
+    p.add_argument("--precision", choices=["f32", "bf16"], default="f32",
+                   help="bf16: the forward pass and loss under torch.autocast(bfloat16), "
+                        "trainer fit --precision bf16's arithmetic in PyTorch")
     p.add_argument("--layout", help='action layout, e.g. "xyz rpy g" (default: metadata, else from D)')
     p.add_argument("--gripper", type=gripper_arg, help="OPEN,CLOSE command values (default: metadata, else -1,1)")
     p.add_argument("--eval-every", type=int, help="validate every N steps (default 100; the metaworld preset 500)")
@@ -231,7 +234,8 @@ def train(a: argparse.Namespace, rank: int, world: int, device: torch.device) ->
         for g in opt.param_groups:
             g["lr"] = cfg.learning_rate(step)
         opt.zero_grad(set_to_none=True)
-        terms = module.loss(model(x), acts)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=a.precision == "bf16"):
+            terms = module.loss(model(x), acts)
         if not torch.isfinite(terms.total):
             raise ActionMapError(f"step {step + 1}: the loss is {float(terms.total)} (the run diverged: try a lower --lr)")
         terms.total.backward()
