@@ -9,7 +9,7 @@
 //!
 //! | product | left operand, pairs read in place | right operand, packed in panels of `NR` columns |
 //! |---|---|---|
-//! | [`linear`]: `y += x W^T` | `x`'s rows | `W^T`, [`G`] columns per task, transposed in registers |
+//! | [`linear`]: `y = b + x W^T` | `x`'s rows | `W^T`, [`G`] columns per task, transposed in registers |
 //! | [`input_grad`]: `dx (+)= dy W` | `dy`'s rows, [`KC`] columns at a time | `W`'s rows, interleaved |
 //! | [`WeightGrad`]: `dW = dy^T x` | `dy`'s columns, interleaved by rows | `x`'s rows, interleaved |
 //!
@@ -71,8 +71,10 @@ impl FromStr for Precision {
 pub const KC: usize = 512;
 
 thread_local! {
-    /// Buffers of earlier products, for the next ones: allocating and freeing a megabyte per
-    /// depth block cost the step page faults and TLB shootdowns (14 % of it under KVM).
+    /// Buffers of earlier products, for the next ones: a product would otherwise allocate and
+    /// free a megabyte per depth block (135 of them in the translation head's input gradient),
+    /// each a fresh mapping to fault in; reusing them took the published step from 0.37-0.40
+    /// to 0.36-0.37 s.
     static SPARE: RefCell<Vec<Vec<u32>>> = const { RefCell::new(Vec::new()) };
 }
 
@@ -129,54 +131,46 @@ impl Panels {
         &self.data[j * self.kps * NR..][..self.kps * NR]
     }
 
-    /// `n` columns of `kps` pairs, panel `j` written by `fill(j, panel)`, in parallel or not.
-    fn build(
-        kps: usize,
-        n: usize,
-        parallel: bool,
-        fill: impl Fn(usize, &mut [u32]) + Sync,
-    ) -> Panels {
-        let mut data = Buf::take(n.div_ceil(NR) * kps * NR);
-        if kps > 0 {
-            if parallel {
-                data.par_chunks_mut(kps * NR)
-                    .enumerate()
-                    .for_each(|(j, d)| fill(j, d));
-            } else {
-                data.chunks_mut(kps * NR)
-                    .enumerate()
-                    .for_each(|(j, d)| fill(j, d));
-            }
+    /// Room for `n` columns of `kps` pairs, its contents left to the caller to write.
+    fn with_shape(kps: usize, n: usize) -> Panels {
+        Panels {
+            data: Buf::take(n.div_ceil(NR) * kps * NR),
+            kps,
+            n,
         }
-        Panels { data, kps, n }
     }
 
-    /// `B(p, c) = pair(s[2p][cols[c]], s[2p + 1][cols[c]])` for `s` row-major `[depth, ld]`.
-    fn from_rows(
-        k: Kernel,
-        s: &[f32],
-        depth: usize,
-        ld: usize,
-        cols: Range<usize>,
-        parallel: bool,
-    ) -> Panels {
-        Panels::build(depth.div_ceil(2), cols.len(), parallel, |j, panel| {
-            let c = cols.start + j * NR..(cols.start + j * NR + NR).min(cols.end);
-            for (p, d) in panel.chunks_exact_mut(NR).enumerate() {
-                let even = &s[2 * p * ld..][c.clone()];
-                let odd = (2 * p + 1 < depth).then(|| &s[(2 * p + 1) * ld..][c.clone()]);
-                k.interleave(even, odd, d);
-                d[c.len()..].fill(0);
-            }
-        })
+    /// `B(p, c) = pair(s[2p][c], s[2p + 1][c])` for `s` row-major `[depth, n]`, a panel per
+    /// task.
+    fn from_rows(k: Kernel, s: &[f32], depth: usize, n: usize) -> Panels {
+        let mut b = Panels::with_shape(depth.div_ceil(2), n);
+        if b.kps > 0 {
+            b.data
+                .par_chunks_mut(b.kps * NR)
+                .enumerate()
+                .for_each(|(j, panel)| {
+                    let c = j * NR..(j * NR + NR).min(n);
+                    for (p, d) in panel.chunks_exact_mut(NR).enumerate() {
+                        let even = &s[2 * p * n..][c.clone()];
+                        let odd = (2 * p + 1 < depth).then(|| &s[(2 * p + 1) * n..][c.clone()]);
+                        k.interleave(even, odd, d);
+                        d[c.len()..].fill(0);
+                    }
+                });
+        }
+        b
     }
 
     /// `B(p, c) = pair(s[c][2p], s[c][2p + 1])` for `s` row-major `[n, stride]`, its first
-    /// `depth` columns: `s^T`.
+    /// `depth` columns: `s^T`, on the calling thread (one task of [`linear`]).
     fn from_cols(k: Kernel, s: &[f32], n: usize, stride: usize, depth: usize) -> Panels {
-        Panels::build(depth.div_ceil(2), n, false, |j, panel| {
-            k.pairs_t(s, stride, depth, j * NR..(j * NR + NR).min(n), panel);
-        })
+        let mut b = Panels::with_shape(depth.div_ceil(2), n);
+        if b.kps > 0 {
+            for (j, panel) in b.data.chunks_mut(b.kps * NR).enumerate() {
+                k.pairs_t(s, stride, depth, j * NR..(j * NR + NR).min(n), panel);
+            }
+        }
+        b
     }
 }
 
@@ -281,7 +275,7 @@ pub fn linear(
 /// `dx (+)= dy W` for `dy: [rows, o]`, `W: [o, i]`, `dx: [rows, i]`; `add` accumulates.
 ///
 /// Over depth blocks of [`KC`]: `dy`'s block and `W`'s rows packed by all threads, then each
-/// thread adds the block's product to its [`share`] of `dx`'s rows. (One task per column group
+/// thread adds the block's product to its [`share`] of `dx`'s rows ([`by_shares`]). (One task per column group
 /// packing its own panels, as [`linear`] runs, was 10 % slower here.)
 #[allow(clippy::too_many_arguments)]
 pub fn input_grad(
@@ -300,29 +294,49 @@ pub fn input_grad(
     if rows == 0 || i == 0 {
         return;
     }
-    let per = share(rows);
     for k0 in (0..o).step_by(KC) {
         let kn = KC.min(o - k0);
         let (a, kps) = (row_pairs(k, &dy[k0..], rows, kn, o), kn.div_ceil(2));
-        let b = Panels::from_rows(k, &w[k0 * i..(k0 + kn) * i], kn, i, 0..i, true);
-        dx.par_chunks_mut(per * MR * i)
-            .enumerate()
-            .for_each(|(s, xs)| {
-                let mut t: Tile = [[0.0; NR]; MR];
-                for j in 0..b.count() {
-                    let cols = j * NR..(j * NR + NR).min(i);
-                    for (m, xs) in xs.chunks_mut(MR * i).enumerate() {
-                        let m = s * per + m;
-                        k.tile(&a[m * MR * kps..], kps, 1, b.panel(j), kps, &mut t);
-                        for (xr, row) in xs.chunks_exact_mut(i).zip(&t) {
-                            for (v, &d) in xr[cols.clone()].iter_mut().zip(row) {
-                                *v += d;
-                            }
+        let b = Panels::from_rows(k, &w[k0 * i..(k0 + kn) * i], kn, i);
+        by_shares(k, dx, &b, |m| (&a[m * MR * kps..], kps, 1), true);
+    }
+}
+
+/// `c (+)= A B` for `c` row-major `[rows, b.n]`, tile row `m`'s left operand `left(m)` (its
+/// pairs, `rs`, `ks`): each thread takes a [`share`] of the tile rows and walks the panels
+/// once, each staying in L1 over the share's tiles.
+fn by_shares<'a>(
+    k: Kernel,
+    c: &mut [f32],
+    b: &Panels,
+    left: impl Fn(usize) -> (&'a [u32], usize, usize) + Sync,
+    add: bool,
+) {
+    let n = b.n;
+    if n == 0 {
+        return;
+    }
+    let per = share(c.len() / n);
+    c.par_chunks_mut(per * MR * n)
+        .enumerate()
+        .for_each(|(s, cs)| {
+            let mut t: Tile = [[0.0; NR]; MR];
+            for j in 0..b.count() {
+                let cols = j * NR..(j * NR + NR).min(n);
+                for (m, cs) in cs.chunks_mut(MR * n).enumerate() {
+                    let (a, rs, ks) = left(s * per + m);
+                    k.tile(a, rs, ks, b.panel(j), b.kps, &mut t);
+                    for (cr, row) in cs.chunks_exact_mut(n).zip(&t) {
+                        let (cr, row) = (&mut cr[cols.clone()], &row[..cols.len()]);
+                        if add {
+                            cr.iter_mut().zip(row).for_each(|(v, &d)| *v += d);
+                        } else {
+                            cr.copy_from_slice(row);
                         }
                     }
                 }
-            });
-    }
+            }
+        });
 }
 
 /// A row-major matrix whose column ranges tasks write, each its own.
@@ -381,14 +395,14 @@ impl WeightGrad {
     pub fn new(k: Kernel, x: &[f32], rows: usize, i: usize) -> WeightGrad {
         WeightGrad {
             k,
-            x: Panels::from_rows(k, x, rows, i, 0..i, true),
+            x: Panels::from_rows(k, x, rows, i),
             rows,
         }
     }
 
     /// `dw = dy[:, out]^T x` for `dy: [rows, o]`, `dw: [out.len(), i]`.
     pub fn tile(&self, dy: &[f32], o: usize, out: Range<usize>, dw: &mut [f32]) {
-        let (k, i, rows) = (self.k, self.x.n, self.rows);
+        let (k, rows) = (self.k, self.rows);
         let (m, kps) = (out.len(), self.x.kps);
         if kps == 0 {
             dw.fill(0.0);
@@ -402,21 +416,6 @@ impl WeightGrad {
             k.interleave(even, odd, d);
             d[m..].fill(0);
         });
-        let per = share(m);
-        dw.par_chunks_mut(per * MR * i)
-            .enumerate()
-            .for_each(|(s, ws)| {
-                let mut t: Tile = [[0.0; NR]; MR];
-                for j in 0..self.x.count() {
-                    let cols = j * NR..(j * NR + NR).min(i);
-                    for (r, ws) in ws.chunks_mut(MR * i).enumerate() {
-                        let r = s * per + r;
-                        k.tile(&a[r * MR..], 1, width, self.x.panel(j), kps, &mut t);
-                        for (wr, row) in ws.chunks_exact_mut(i).zip(&t) {
-                            wr[cols.clone()].copy_from_slice(&row[..cols.len()]);
-                        }
-                    }
-                }
-            });
+        by_shares(k, dw, &self.x, |r| (&a[r * MR..], 1, width), false);
     }
 }

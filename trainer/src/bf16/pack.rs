@@ -31,6 +31,11 @@ pub fn pair(lo: f32, hi: f32) -> u32 {
     u32::from(bf16(lo)) | u32::from(bf16(hi)) << 16
 }
 
+/// Pair `p` of one row's consecutive values, a missing last value zero.
+fn pair_at(row: &[f32], p: usize) -> u32 {
+    pair(row[2 * p], row.get(2 * p + 1).copied().unwrap_or(0.0))
+}
+
 impl Kernel {
     /// One row's consecutive values as pairs: `dst[p] = pair(src[2p], src[2p + 1])`, a missing
     /// last value zero; `dst` holds at least `src.len().div_ceil(2)` pairs, the rest untouched.
@@ -45,8 +50,7 @@ impl Kernel {
             done = unsafe { x86::pairs(src, dst) };
         }
         for (p, d) in dst.iter_mut().enumerate().skip(done) {
-            let lo = src[2 * p];
-            *d = pair(lo, src.get(2 * p + 1).copied().unwrap_or(0.0));
+            *d = pair_at(src, p);
         }
     }
 
@@ -67,9 +71,7 @@ impl Kernel {
             *d = pair(even[c], odd.map_or(0.0, |o| o[c]));
         }
     }
-}
 
-impl Kernel {
     /// The first `depth` values of rows `cols` of `s` (row-major, rows `stride` apart)
     /// transposed into a panel of pairs: `panel[p * NR + c] = pair(s[cols[c]][2p],
     /// s[cols[c]][2p + 1])`, zero past `cols`.
@@ -97,8 +99,7 @@ impl Kernel {
         for c in 0..n {
             let row = row(c);
             for (p, d) in panel.chunks_exact_mut(NR).enumerate().skip(done) {
-                let lo = row[2 * p];
-                d[c] = pair(lo, row.get(2 * p + 1).copied().unwrap_or(0.0));
+                d[c] = pair_at(row, p);
             }
         }
     }
