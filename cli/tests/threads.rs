@@ -25,7 +25,7 @@ const ARGS: [&str; 15] = [
     "0",
 ];
 
-fn fit(prefix: &[&str], features: &str, out: &str, threads: &str) -> Output {
+fn fit(prefix: &[&str], features: &str, out: &str, threads: &str, extra: &[&str]) -> Output {
     let trainer = env!("CARGO_BIN_EXE_trainer");
     let mut cmd = match prefix.split_first() {
         Some((first, rest)) => {
@@ -38,6 +38,7 @@ fn fit(prefix: &[&str], features: &str, out: &str, threads: &str) -> Output {
     let out = cmd
         .args(["fit", features, "-o", out, "--threads", threads])
         .args(ARGS)
+        .args(extra)
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
@@ -48,10 +49,9 @@ fn fit(prefix: &[&str], features: &str, out: &str, threads: &str) -> Output {
     out
 }
 
-#[test]
-fn one_core_trains_the_weights_of_two_threads() {
-    let dir = tempfile::tempdir().unwrap();
-    let features = dir.path().join("f.safetensors");
+/// Features of a small synthetic task in `dir`.
+fn features(dir: &std::path::Path) -> String {
+    let features = dir.join("f.safetensors");
     Synthetic {
         episodes: 8,
         steps: 6,
@@ -62,12 +62,18 @@ fn one_core_trains_the_weights_of_two_threads() {
     }
     .write(&features)
     .unwrap();
-    let features = features.display().to_string();
+    features.display().to_string()
+}
+
+#[test]
+fn one_core_trains_the_weights_of_two_threads() {
+    let dir = tempfile::tempdir().unwrap();
+    let features = features(dir.path());
     let path = |name: &str| dir.path().join(name).display().to_string();
     let (two, pinned, one) = (path("two.amap"), path("pinned.amap"), path("one.amap"));
-    fit(&[], &features, &two, "2");
-    let held = fit(&["taskset", "-c", "0"], &features, &pinned, "2");
-    fit(&[], &features, &one, "1");
+    fit(&[], &features, &two, "2", &[]);
+    let held = fit(&["taskset", "-c", "0"], &features, &pinned, "2", &[]);
+    fit(&[], &features, &one, "1", &[]);
     let err = String::from_utf8_lossy(&held.stderr);
     assert!(
         err.contains("training on 1 thread(s), the products still split 2 ways"),
@@ -80,4 +86,18 @@ fn one_core_trains_the_weights_of_two_threads() {
         read(&two) != read(&one),
         "--threads 1 and 2 trained the same weights"
     );
+}
+
+/// bf16's products, and the bias sums formed beside them, run in one order whatever the
+/// split: `--threads` does not change its weights at all.
+#[test]
+fn bf16_weights_do_not_depend_on_the_thread_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let features = features(dir.path());
+    let path = |name: &str| dir.path().join(name).display().to_string();
+    let (two, one) = (path("two.amap"), path("one.amap"));
+    let bf16 = ["--precision", "bf16"];
+    fit(&[], &features, &two, "2", &bf16);
+    fit(&[], &features, &one, "1", &bf16);
+    assert!(std::fs::read(&two).unwrap() == std::fs::read(&one).unwrap());
 }

@@ -4,14 +4,14 @@
 //! Linear's three products (forward, input gradient, weight gradient) round both operands to
 //! bf16 as they are packed and sum the exact products in f32, 64 per `vdpbf16ps` where the CPU
 //! has `avx512_bf16`, twice the f32 FMA's rate. Parameters, AdamW's moments, the loss and
-//! every other pass stay f32. Each output element's sum runs in a fixed order (depth blocks of
-//! [`KC`] in order, then the tile), so the result does not depend on the thread count.
+//! every other pass stay f32. Each output element's sum runs in a fixed order (depth blocks
+//! in order, then the tile), so the result does not depend on the thread count.
 //!
 //! | product | left operand, pairs read in place | right operand, packed in panels of `NR` columns |
 //! |---|---|---|
 //! | [`linear`]: `y = b + x W^T` | `x`'s rows | `W^T`, [`G`] columns per task, transposed in registers |
 //! | [`input_grad`]: `dx (+)= dy W` | `dy`'s rows, [`KC`] columns at a time | `W`'s rows, interleaved |
-//! | [`WeightGrad`]: `dW = dy^T x` | `dy`'s columns, interleaved by rows | `x`'s rows, interleaved |
+//! | [`WeightGrad`]: `dW = dy^T x` | `dy`'s columns, interleaved by rows (and summed: the bias's gradient) | `x`'s rows, interleaved |
 //!
 //! The forward product runs one task per [`G`] output columns, each packing its own panels and
 //! writing only its columns; the gradients give each thread a contiguous share of their tile
@@ -66,9 +66,15 @@ impl FromStr for Precision {
     }
 }
 
-/// Depth block of the products: [`input_grad`]'s `W` rows are 1 MiB of pairs at 1,024
-/// columns, [`linear`]'s panels 32 KiB each.
+/// Depth block of the gradient products: [`input_grad`]'s `W` rows are 1 MiB of pairs at
+/// 1,024 columns.
 pub const KC: usize = 512;
+
+/// Depth block of [`linear`]: the published trunk's whole width, so that `y` is written once
+/// (not written, then read and written again). Its panels, 64 KiB, stream from L2 instead of
+/// staying in L1; the translation head's forward product measured 67-70 ms against 72-73 at
+/// [`KC`] (7 steps in each of 3 alternated runs).
+pub const KC_FORWARD: usize = 1024;
 
 thread_local! {
     /// Buffers of earlier products, for the next ones: a product would otherwise allocate and
@@ -228,7 +234,7 @@ fn tiles(
     }
 }
 
-/// Output columns of one task: four panels, 128 KiB of pairs per depth block.
+/// Output columns of one task: four panels, 256 KiB of pairs per depth block.
 pub const G: usize = 4 * NR;
 
 /// `y = b + x W^T` for `x: [rows, i]`, `W: [o, i]`, `b: [o]`, `y: [rows, o]`; without `b`,
@@ -263,8 +269,8 @@ pub fn linear(
     let y = Columns::new(y, o);
     (0..o.div_ceil(G)).into_par_iter().for_each(|g| {
         let cols = g * G..(g * G + G).min(o);
-        for p0 in (0..kps).step_by(KC / 2) {
-            let depth = KC.min(i - 2 * p0);
+        for p0 in (0..kps).step_by(KC_FORWARD / 2) {
+            let depth = KC_FORWARD.min(i - 2 * p0);
             let panels = Panels::from_cols(k, &w[cols.start * i + 2 * p0..], cols.len(), i, depth);
             let start = if p0 == 0 { b } else { None };
             tiles(k, &a, kps, p0, &panels, rows, &y, cols.start, start);
@@ -275,8 +281,9 @@ pub fn linear(
 /// `dx (+)= dy W` for `dy: [rows, o]`, `W: [o, i]`, `dx: [rows, i]`; `add` accumulates.
 ///
 /// Over depth blocks of [`KC`]: `dy`'s block and `W`'s rows packed by all threads, then each
-/// thread adds the block's product to its [`share`] of `dx`'s rows ([`by_shares`]). (One task per column group
-/// packing its own panels, as [`linear`] runs, was 10 % slower here.)
+/// thread adds the block's product to its [`share`] of `dx`'s rows ([`by_shares`]); without
+/// `add`, the first block writes them. (One task per column group packing its own panels, as
+/// [`linear`] runs, was 10 % slower here.)
 #[allow(clippy::too_many_arguments)]
 pub fn input_grad(
     k: Kernel,
@@ -288,7 +295,7 @@ pub fn input_grad(
     dx: &mut [f32],
     add: bool,
 ) {
-    if !add {
+    if o == 0 && !add {
         dx.fill(0.0);
     }
     if rows == 0 || i == 0 {
@@ -298,7 +305,7 @@ pub fn input_grad(
         let kn = KC.min(o - k0);
         let (a, kps) = (row_pairs(k, &dy[k0..], rows, kn, o), kn.div_ceil(2));
         let b = Panels::from_rows(k, &w[k0 * i..(k0 + kn) * i], kn, i);
-        by_shares(k, dx, &b, |m| (&a[m * MR * kps..], kps, 1), true);
+        by_shares(k, dx, &b, |m| (&a[m * MR * kps..], kps, 1), add || k0 > 0);
     }
 }
 
@@ -339,19 +346,19 @@ fn by_shares<'a>(
         });
 }
 
-/// A row-major matrix whose column ranges tasks write, each its own.
-struct Columns<'a> {
-    ptr: *mut f32,
+/// A row-major matrix whose pieces tasks write, each its own.
+struct Columns<'a, T = f32> {
+    ptr: *mut T,
     rows: usize,
     ld: usize,
-    _y: std::marker::PhantomData<&'a mut [f32]>,
+    _y: std::marker::PhantomData<&'a mut [T]>,
 }
 
-// SAFETY: `Columns` hands out rows of disjoint column ranges only (the callers' contract).
-unsafe impl Sync for Columns<'_> {}
+// SAFETY: `Columns` hands out disjoint pieces only (the callers' contract), of plain data.
+unsafe impl<T: Send> Sync for Columns<'_, T> {}
 
-impl<'a> Columns<'a> {
-    fn new(y: &'a mut [f32], ld: usize) -> Self {
+impl<'a, T> Columns<'a, T> {
+    fn new(y: &'a mut [T], ld: usize) -> Self {
         Columns {
             ptr: y.as_mut_ptr(),
             rows: y.len() / ld,
@@ -365,7 +372,7 @@ impl<'a> Columns<'a> {
     /// # Safety
     /// No other live slice from this `Columns` overlaps them.
     #[allow(clippy::mut_from_ref)]
-    unsafe fn row(&self, r: usize, cols: Range<usize>) -> &mut [f32] {
+    unsafe fn row(&self, r: usize, cols: Range<usize>) -> &mut [T] {
         assert!(r < self.rows && cols.start <= cols.end && cols.end <= self.ld);
         // SAFETY: in bounds (checked), exclusive by the caller's contract, and the borrow of
         // `y` in `new` outlives `self`.
@@ -382,6 +389,9 @@ fn share(rows: usize) -> usize {
         .div_ceil(rayon::current_num_threads())
         .max(1)
 }
+
+/// Columns of `dy` one task of [`WeightGrad::tile`] packs (and sums, for the bias).
+const DB: usize = 64;
 
 /// The weight gradients of one Linear, `dW = dy^T x`, in tiles of output rows: `x` packed once.
 pub struct WeightGrad {
@@ -400,22 +410,53 @@ impl WeightGrad {
         }
     }
 
-    /// `dw = dy[:, out]^T x` for `dy: [rows, o]`, `dw: [out.len(), i]`.
-    pub fn tile(&self, dy: &[f32], o: usize, out: Range<usize>, dw: &mut [f32]) {
+    /// `dw = dy[:, out]^T x` for `dy: [rows, o]`, `dw: [out.len(), i]`; with `db`, also the
+    /// bias's gradient `db = colsum(dy[:, out])`, summed over the rows in order as `dy` is
+    /// packed (no pass of its own over `dy`).
+    pub fn tile(
+        &self,
+        dy: &[f32],
+        o: usize,
+        out: Range<usize>,
+        dw: &mut [f32],
+        db: Option<&mut [f32]>,
+    ) {
         let (k, rows) = (self.k, self.rows);
         let (m, kps) = (out.len(), self.x.kps);
-        if kps == 0 {
-            dw.fill(0.0);
+        if m == 0 {
             return;
         }
         let width = m.div_ceil(MR) * MR;
         let mut a = Buf::take(kps * width);
-        a.par_chunks_mut(width).enumerate().for_each(|(p, d)| {
-            let even = &dy[2 * p * o..][out.clone()];
-            let odd = (2 * p + 1 < rows).then(|| &dy[(2 * p + 1) * o..][out.clone()]);
-            k.interleave(even, odd, d);
-            d[m..].fill(0);
-        });
+        {
+            let pairs = Columns::new(&mut a, width);
+            let sums = db.map(|db| Columns::new(db, m));
+            (0..m.div_ceil(DB)).into_par_iter().for_each(|g| {
+                let c = g * DB..(g * DB + DB).min(m);
+                let cols = out.start + c.start..out.start + c.end;
+                // SAFETY: columns `c` of the sums and of every pair row are this task's alone.
+                let mut sum = sums.as_ref().map(|s| unsafe { s.row(0, c.clone()) });
+                if let Some(s) = sum.as_mut() {
+                    s.fill(0.0);
+                }
+                for p in 0..kps {
+                    let even = &dy[2 * p * o..][cols.clone()];
+                    let odd = (2 * p + 1 < rows).then(|| &dy[(2 * p + 1) * o..][cols.clone()]);
+                    // SAFETY: as above.
+                    k.interleave(even, odd, unsafe { pairs.row(p, c.clone()) });
+                    if let Some(s) = sum.as_mut() {
+                        for r in std::iter::once(even).chain(odd) {
+                            s.iter_mut().zip(r).for_each(|(s, &v)| *s += v);
+                        }
+                    }
+                }
+            });
+        }
+        a.chunks_exact_mut(width).for_each(|r| r[m..].fill(0));
+        if kps == 0 {
+            dw.fill(0.0);
+            return;
+        }
         by_shares(k, dw, &self.x, |r| (&a[r * MR..], 1, width), false);
     }
 }

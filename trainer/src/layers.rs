@@ -111,12 +111,16 @@ pub fn linear_input_grad(dy: &[f32], w: &[f32], i: usize, dx: &mut [f32], add: b
     }
 }
 
-/// Backward of [`linear`] into its bias: `db = colsum(dy)` for `dy: [rows, db.len()]`.
-pub fn bias_grad(dy: &[f32], db: &mut [f32]) {
-    let o = db.len();
-    let rows = dy.len() / o;
+/// Backward of [`linear`] into its bias: `db = colsum(dy[:, cols])` for `dy: [rows, o]`.
+pub fn bias_grad(dy: &[f32], o: usize, cols: Range<usize>, db: &mut [f32]) {
+    let rows = dy.len() / o.max(1);
     let ones = vec![1.0f32; rows];
-    gemm(db, M::new(&ones, 1, rows), M::new(dy, rows, o), false);
+    gemm(
+        db,
+        M::new(&ones, 1, rows),
+        M::new(dy, rows, o).cols(cols),
+        false,
+    );
 }
 
 /// Backward of [`linear`] into its weight, a tile of output rows at a time.
@@ -147,11 +151,22 @@ impl<'a> WeightGrad<'a> {
     }
 
     /// Rows `out` of the weight's gradient: `dW[out] = dy[:, out]^T x`, with `dy: [rows, o]`
-    /// and `dw: [out.len(), i]`.
-    pub fn tile(&self, dy: &[f32], o: usize, out: Range<usize>, dw: &mut [f32]) {
+    /// and `dw: [out.len(), i]`; with `db`, the bias's gradient at `out` too ([`bias_grad`];
+    /// bf16 sums it as it packs `dy`).
+    pub fn tile(
+        &self,
+        dy: &[f32],
+        o: usize,
+        out: Range<usize>,
+        dw: &mut [f32],
+        db: Option<&mut [f32]>,
+    ) {
         match self {
             WeightGrad::F32 { x, i } => {
                 let rows = dy.len() / o;
+                if let Some(db) = db {
+                    bias_grad(dy, o, out.clone(), db);
+                }
                 gemm(
                     dw,
                     M::new(dy, rows, o).cols(out).t(),
@@ -159,7 +174,7 @@ impl<'a> WeightGrad<'a> {
                     false,
                 );
             }
-            WeightGrad::Bf16(g) => g.tile(dy, o, out, dw),
+            WeightGrad::Bf16(g) => g.tile(dy, o, out, dw, db),
         }
     }
 }

@@ -84,6 +84,8 @@ pub struct Cache {
     /// each step were page faults, and under KVM the first write to a page read as zeros
     /// costs a TLB shootdown on the other core.
     back: [Vec<f32>; 4],
+    /// The backward pass's bias gradients ([`Backward`]'s `db`), kept likewise.
+    db: Vec<f32>,
 }
 
 #[derive(Default)]
@@ -472,6 +474,8 @@ struct Backward<'a> {
     tensors: &'a [TensorEntry],
     sink: &'a mut dyn Grads,
     precision: Precision,
+    /// The bias gradient of the Linear whose weight's tiles are being formed (bf16).
+    db: Vec<f32>,
 }
 
 impl Backward<'_> {
@@ -488,13 +492,15 @@ impl Backward<'_> {
         precision: Precision,
         cache: &mut Cache,
     ) {
-        Backward {
+        let mut b = Backward {
             spec,
             tensors,
             sink,
             precision,
-        }
-        .pass(cache);
+            db: std::mem::take(&mut cache.db),
+        };
+        b.pass(cache);
+        cache.db = b.db;
     }
 
     fn pass(&mut self, cache: &mut Cache) {
@@ -586,16 +592,28 @@ impl Backward<'_> {
             let wp = &self.sink.params()[w.offset..w.offset + w.len()];
             layers::linear_input_grad(dy, wp, i, dx, add, self.precision);
         }
-        let range = b.offset..b.offset + b.len();
-        layers::bias_grad(dy, self.sink.open(range.clone()).1);
-        self.sink.close(range);
+        // bf16 sums the bias's gradient tile by tile as it packs `dy` for the weight's; f32
+        // has faer form it whole first.
+        let fused = self.precision == Precision::Bf16;
+        let bias = b.offset..b.offset + b.len();
+        if fused {
+            self.db.resize(o, 0.0);
+        } else {
+            layers::bias_grad(dy, o, 0..o, self.sink.open(bias.clone()).1);
+            self.sink.close(bias.clone());
+        }
         let tile = self.sink.tile_rows(o, i).max(1);
         let grad = layers::WeightGrad::new(x, i, self.precision);
         for first in (0..o).step_by(tile) {
             let out = first..(first + tile).min(o);
             let range = w.offset + out.start * i..w.offset + out.end * i;
-            grad.tile(dy, o, out, self.sink.open(range.clone()).1);
+            let db = fused.then(|| &mut self.db[out.clone()]);
+            grad.tile(dy, o, out, self.sink.open(range.clone()).1, db);
             self.sink.close(range);
+        }
+        if fused {
+            self.sink.open(bias.clone()).1.copy_from_slice(&self.db);
+            self.sink.close(bias);
         }
     }
 

@@ -127,7 +127,17 @@ fn weight_grad_tiles_are_the_rounded_product() {
             let (want, mag) = reference(o, i, rows, |a, d| dy[d * o + a], |d, b| x[d * i + b]);
             for out in [0..o, o / 3..o] {
                 let mut dw = vec![f32::NAN; out.len() * i];
-                g.tile(&dy, o, out.clone(), &mut dw);
+                let mut db = vec![f32::NAN; out.len()];
+                g.tile(&dy, o, out.clone(), &mut dw, Some(&mut db));
+                // The bias's gradient: f32 sums over the rows in order, of the values unrounded.
+                let sums: Vec<f32> = out
+                    .clone()
+                    .map(|c| (0..rows).fold(0.0f32, |s, r| s + dy[r * o + c]))
+                    .collect();
+                assert!(db == sums, "{kern:?} bias {rows}x{o} {out:?}");
+                let mut without = vec![f32::NAN; dw.len()];
+                g.tile(&dy, o, out.clone(), &mut without, None);
+                assert!(without == dw);
                 let range = out.start * i..out.end * i;
                 close(
                     &dw,
@@ -151,9 +161,9 @@ fn one_thread_gives_the_same_bits() {
         b16::linear(Kernel::detect(), &x, rows, i, &w, o, None, &mut y);
         let mut dx = vec![0.0; rows * i];
         b16::input_grad(Kernel::detect(), &y, rows, &w, o, i, &mut dx, false);
-        let mut dw = vec![0.0; o * i];
-        WeightGrad::new(Kernel::detect(), &x, rows, i).tile(&y, o, 0..o, &mut dw);
-        (y, dx, dw)
+        let (mut dw, mut db) = (vec![0.0; o * i], vec![0.0; o]);
+        WeightGrad::new(Kernel::detect(), &x, rows, i).tile(&y, o, 0..o, &mut dw, Some(&mut db));
+        (y, dx, dw, db)
     };
     let many = run();
     let one = rayon::ThreadPoolBuilder::new()
