@@ -105,28 +105,20 @@ impl AdamW {
     /// gradients: a step's parameters may come a piece at a time, in any order.
     pub fn update(&mut self, step: Step, at: usize, params: &mut [f32], grads: &[f32]) {
         let n = params.len();
-        let Step {
-            lr,
-            bc1,
-            bc2,
-            decay,
-        } = step;
         params
-            .par_iter_mut()
-            .zip(grads.par_iter())
+            .par_chunks_mut(CHUNK)
+            .zip(grads.par_chunks(CHUNK))
             .zip(
                 self.m[at..at + n]
-                    .par_iter_mut()
-                    .zip(self.v[at..at + n].par_iter_mut()),
+                    .par_chunks_mut(CHUNK)
+                    .zip(self.v[at..at + n].par_chunks_mut(CHUNK)),
             )
-            .for_each(|((p, &g), (m, v))| {
-                *m = BETA1 * *m + (1.0 - BETA1) * g;
-                *v = BETA2 * *v + (1.0 - BETA2) * g * g;
-                let update = (*m / bc1) / ((*v / bc2).sqrt() + EPS);
-                *p = *p * decay - lr * update;
-            });
+            .for_each(|((p, g), (m, v))| step.apply_fast(p, g, m, v));
     }
 }
+
+/// Parameters of one task of [`AdamW::update`].
+const CHUNK: usize = 1 << 14;
 
 /// One AdamW step's coefficients, from [`AdamW::begin`].
 #[derive(Debug, Clone, Copy)]
@@ -135,6 +127,44 @@ pub struct Step {
     bc1: f32,
     bc2: f32,
     decay: f32,
+}
+
+impl Step {
+    /// AdamW's update of each parameter `p` from its gradient `g` and moments `m`, `v`.
+    #[inline(always)]
+    fn apply(self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+        let Step {
+            lr,
+            bc1,
+            bc2,
+            decay,
+        } = self;
+        for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m).zip(v) {
+            *m = BETA1 * *m + (1.0 - BETA1) * g;
+            *v = BETA2 * *v + (1.0 - BETA2) * g * g;
+            let update = (*m / bc1) / ((*v / bc2).sqrt() + EPS);
+            *p = *p * decay - lr * update;
+        }
+    }
+
+    /// [`Step::apply`] in 16-lane vectors where the CPU has AVX-512: the same IEEE operations
+    /// in the same order, so the same bits. Its three divisions and a square root an element
+    /// made the update compute-bound at 4 lanes: over the published head's translation weight
+    /// with its moments in cache, 27 ms a step against 8 ms at 16 lanes.
+    fn apply_fast(self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F (just checked).
+            return unsafe { self.apply_avx512(p, g, m, v) };
+        }
+        self.apply(p, g, m, v);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn apply_avx512(self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+        self.apply(p, g, m, v);
+    }
 }
 
 #[cfg(test)]
@@ -159,6 +189,32 @@ mod tests {
         let mut p = vec![1.0, -1.0];
         opt.step(&mut p, &[0.3, -2.0], 0.1);
         assert!((p[0] - 0.9).abs() < 1e-6 && (p[1] + 0.9).abs() < 1e-6);
+    }
+
+    #[test]
+    fn the_vector_update_is_the_scalar_one_bit_for_bit() {
+        let n = 3 * CHUNK + 37;
+        let wave = |k: f32| -> Vec<f32> { (0..n).map(|i| (i as f32 * k).sin() * 3.0).collect() };
+        let (p0, g) = (wave(0.37), wave(1.3));
+        let mut opt = AdamW::new(n, 0.01);
+        opt.m = wave(0.11);
+        opt.v = wave(0.7).iter().map(|x| x * x * 1e-3).collect();
+        let (mut m, mut v) = (opt.m.clone(), opt.v.clone());
+        let step = opt.begin(3e-3);
+        let mut p = p0.clone();
+        opt.update(step, 0, &mut p, &g);
+        let mut q = p0;
+        for i in 0..n {
+            let r = i..i + 1;
+            step.apply(
+                &mut q[r.clone()],
+                &g[r.clone()],
+                &mut m[r.clone()],
+                &mut v[r],
+            );
+        }
+        let bits = |x: &[f32]| x.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert!(bits(&p) == bits(&q) && bits(&opt.m) == bits(&m) && bits(&opt.v) == bits(&v));
     }
 
     #[test]
