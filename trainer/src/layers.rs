@@ -150,6 +150,12 @@ impl<'a> WeightGrad<'a> {
         }
     }
 
+    /// Whether [`WeightGrad::tile`] forms the bias's gradient as cheaply as it packs `dy`
+    /// (bf16), so that the caller should ask it to rather than form it whole (f32: faer).
+    pub fn sums_bias(&self) -> bool {
+        matches!(self, WeightGrad::Bf16(_))
+    }
+
     /// Rows `out` of the weight's gradient: `dW[out] = dy[:, out]^T x`, with `dy: [rows, o]`
     /// and `dw: [out.len(), i]`; with `db`, the bias's gradient at `out` too ([`bias_grad`];
     /// bf16 sums it as it packs `dy`).

@@ -592,9 +592,9 @@ impl Backward<'_> {
             let wp = &self.sink.params()[w.offset..w.offset + w.len()];
             layers::linear_input_grad(dy, wp, i, dx, add, self.precision);
         }
-        // bf16 sums the bias's gradient tile by tile as it packs `dy` for the weight's; f32
-        // has faer form it whole first.
-        let fused = self.precision == Precision::Bf16;
+        let grad = layers::WeightGrad::new(x, i, self.precision);
+        // The bias's gradient tile by tile beside the weight's where that is cheap, else whole.
+        let fused = grad.sums_bias();
         let bias = b.offset..b.offset + b.len();
         if fused {
             self.db.resize(o, 0.0);
@@ -603,7 +603,6 @@ impl Backward<'_> {
             self.sink.close(bias.clone());
         }
         let tile = self.sink.tile_rows(o, i).max(1);
-        let grad = layers::WeightGrad::new(x, i, self.precision);
         for first in (0..o).step_by(tile) {
             let out = first..(first + tile).min(o);
             let range = w.offset + out.start * i..w.offset + out.end * i;

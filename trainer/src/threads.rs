@@ -1,8 +1,8 @@
 //! The trainer's threads: how its matrix products are split, and rayon's global pool that runs
 //! them, the training thread one of its threads.
 //!
-//! A fit's weights depend on how its products are split ([`par`], `--threads`), never on how
-//! many threads run the pieces: one thread running two-way products trains the weights of two
+//! An f32 fit's weights depend on how its products are split ([`par`], `--threads`), never on
+//! how many threads run the pieces (a bf16 fit's depend on neither): one thread running two-way products trains the weights of two
 //! threads, bit for bit (`cli/tests/threads.rs`). So the pool takes only the cores that are free
 //! when it is built ([`free_cores`]): with another process keeping one of two cores busy, two
 //! threads trained the published head at 1.52 s a step, one at 1.03 s, because every parallel
