@@ -6,6 +6,7 @@
 pub mod alloc_count;
 pub mod plant;
 pub mod plot;
+pub mod realtime;
 pub mod report;
 pub mod sim;
 pub mod sim_policy;

@@ -79,6 +79,11 @@ struct Args {
     /// Real time: busy-wait this many microseconds before each deadline.
     #[arg(long, default_value_t = 200)]
     spin_us: u64,
+    /// Real time: the control thread's SCHED_FIFO priority (1-99), on a CPU of its own with the
+    /// process's memory locked, as a robot's control loop runs; 0: the normal scheduler. What
+    /// the system refuses is reported, and the loop runs anyway.
+    #[arg(long, default_value_t = 80, value_parser = clap::value_parser!(u8).range(0..=99))]
+    rt_priority: u8,
     /// Run the controller on the core's portable kernels (what the Cortex-M7 image runs)
     /// instead of this CPU's (AVX-512 or AVX2: the same results, bit for bit, faster).
     #[arg(long)]
@@ -249,6 +254,7 @@ fn run(a: &Args) -> Result<(), SimError> {
     } else {
         Clock::RealTime {
             spin: Duration::from_micros(a.spin_us),
+            fifo_priority: (a.rt_priority > 0).then_some(a.rt_priority),
         }
     };
     let setup = Setup {
@@ -297,6 +303,25 @@ fn run(a: &Args) -> Result<(), SimError> {
         "{} ticks ({} periods), {} deadline misses; tick compute p50 {:.2} us, p99 {:.2} us, max {:.1} us; {} allocations in the loop",
         report.ticks, report.periods, report.deadline_misses, t.p50, t.p99, t.max, report.allocations_in_loop
     );
+    if let Some(s) = &report.scheduling {
+        let policy = s
+            .fifo_priority
+            .map_or("the normal scheduler".into(), |p| format!("SCHED_FIFO {p}"));
+        let cpu = s
+            .control_cpu
+            .map_or("not pinned".into(), |c| format!("on CPU {c}"));
+        let memory = if s.memory_locked {
+            "locked"
+        } else {
+            "not locked"
+        };
+        let refused = if s.refused.is_empty() {
+            String::new()
+        } else {
+            format!("; refused: {}", s.refused.join("; "))
+        };
+        println!("control thread: {policy}, {cpu}; memory {memory}{refused}");
+    }
     if let Some(j) = &report.wake_late_us {
         println!(
             "wake-up lateness p50 {:.1} us, p99 {:.1} us, max {:.0} us",

@@ -5,6 +5,7 @@ use std::collections::BTreeMap;
 
 use serde::Serialize;
 
+use crate::realtime::Scheduling;
 use crate::sim::{Record, Sample};
 
 /// Bucket edges of the latency histograms, microseconds (the last bucket is open).
@@ -162,6 +163,8 @@ pub struct Report {
     pub tick_units: Units,
     /// Its histogram.
     pub tick_histogram: Vec<Bucket>,
+    /// How the real-time loop's threads were scheduled (real time only).
+    pub scheduling: Option<Scheduling>,
     /// Wake-up lateness after each deadline (real time only).
     pub wake_late_us: Option<Percentiles>,
     /// Jitter: `|d_i - d_{i-1}|` of consecutive tick periods (real time only).
@@ -225,6 +228,7 @@ impl Report {
             tick_us: percentiles(&rec.tick_ns),
             tick_units: units(&rec.tick_units),
             tick_histogram: histogram(&rec.tick_ns),
+            scheduling: rec.scheduling.clone(),
             wake_late_us: realtime.then(|| percentiles(&rec.wake_late_ns)),
             jitter_us: realtime.then(|| percentiles(&jitter)),
             jitter_histogram: realtime.then(|| histogram(&rec.wake_late_ns)),

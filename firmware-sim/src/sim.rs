@@ -19,6 +19,7 @@ use heapless::spsc::{Consumer, Producer, Queue};
 
 use crate::alloc_count::{allocations, thread_allocations};
 use crate::plant::Plant;
+use crate::realtime::{self, Scheduling};
 use crate::sim_policy::{Input, SimPolicy};
 
 /// Frame buffers in the pool.
@@ -35,6 +36,9 @@ pub enum Clock {
     RealTime {
         /// Busy-wait this long before each deadline.
         spin: Duration,
+        /// Run the control thread at this `SCHED_FIFO` priority on a CPU of its own, the
+        /// process's memory locked ([`crate::realtime`]); `None`: the normal scheduler.
+        fifo_priority: Option<u8>,
     },
     /// Tick counter, policy inline, output delivered `latency` ticks after the observation.
     Mock {
@@ -131,6 +135,8 @@ pub struct Record {
     pub policy_dropped: u64,
     /// The controller's counters.
     pub stats: actionmap_controller::Stats,
+    /// How the real-time loop's threads were scheduled (`None` for the mock clock).
+    pub scheduling: Option<Scheduling>,
 }
 
 /// Per-tick bookkeeping, preallocated so the loop does not allocate.
@@ -162,6 +168,7 @@ impl Recorder {
                 policy_sent: 0,
                 policy_dropped: 0,
                 stats: Default::default(),
+                scheduling: None,
             },
         }
     }
@@ -395,7 +402,10 @@ pub fn run(
             rec.rec.allocations_in_loop = thread_allocations() - t0;
             rec.rec.periods = setup.ticks;
         }
-        Clock::RealTime { spin } => {
+        Clock::RealTime {
+            spin,
+            fifo_priority,
+        } => {
             let shared = Shared {
                 tick: AtomicU64::new(0),
                 pose: Default::default(),
@@ -405,14 +415,19 @@ pub fn run(
             let barrier = Barrier::new(2);
             let period = Duration::from_secs_f64(1.0 / f64::from(hz));
             let policy_dt = period * policy_period as u32;
-            let start = Instant::now() + Duration::from_millis(20);
             let faults = setup.faults;
             let input = setup.input;
-            std::thread::scope(|s| {
+            let mut sched = Scheduling::default();
+            if fifo_priority.is_some() {
+                realtime::lock_memory(&mut sched);
+            }
+            let start = Instant::now() + Duration::from_millis(20);
+            let (control, policy, cpus) = std::thread::scope(|s| {
                 let (shared, barrier) = (&shared, &barrier);
                 let policy = &mut policy;
                 let sender = &mut sender;
                 let policy_thread = s.spawn(move || {
+                    let cpus = fifo_priority.map(|_| realtime::enter_policy());
                     barrier.wait();
                     let a0 = thread_allocations();
                     let mut k = 0u32;
@@ -426,50 +441,64 @@ pub fn run(
                             }
                         }
                     }
-                    thread_allocations() - a0
+                    (thread_allocations() - a0, cpus.unwrap_or_default())
                 });
-                barrier.wait();
-                rec.rec.allocations_startup = allocations();
-                let (a0, t0) = (allocations(), thread_allocations());
-                let mut k = 0u64;
-                while k < setup.ticks {
-                    let deadline = start + period * k as u32;
-                    wait_until(deadline, spin);
-                    let late = Instant::now().saturating_duration_since(deadline);
-                    shared.publish(k, &plant.pose);
-                    let units = ctl.stats().decode_units;
-                    let t0 = Instant::now();
-                    let o = ctl.tick(k, &mut link);
-                    let dt = ns(t0.elapsed());
-                    plant.step(&o.setpoint, o.gripper);
-                    let units = ctl.stats().decode_units - units;
-                    rec.record(&o, &plant, dt, units, ctl.plan_chunk().map(|c| c.obs_tick));
-                    if rec.rec.wake_late_ns.len() < rec.rec.wake_late_ns.capacity() {
-                        rec.rec.wake_late_ns.push(ns(late));
+                // The loop has a thread of its own, so that its scheduling ends with it.
+                let sched = &mut sched;
+                let control = s.spawn(|| {
+                    if let Some(p) = fifo_priority {
+                        realtime::enter_control(p, sched);
                     }
-                    let done = Instant::now().saturating_duration_since(start);
-                    let reached = (done.as_nanos() / period.as_nanos()) as u64;
-                    if reached > k {
-                        // Finished after its period: a miss; skip the periods it overran.
-                        rec.rec.deadline_misses += 1;
-                        let skip = reached - k;
-                        rec.rec.skipped_periods += skip;
-                        for _ in 0..skip {
-                            plant.step(&o.setpoint, o.gripper);
+                    barrier.wait();
+                    rec.rec.allocations_startup = allocations();
+                    let (a0, t0) = (allocations(), thread_allocations());
+                    let mut k = 0u64;
+                    while k < setup.ticks {
+                        let deadline = start + period * k as u32;
+                        wait_until(deadline, spin);
+                        let late = Instant::now().saturating_duration_since(deadline);
+                        shared.publish(k, &plant.pose);
+                        let units = ctl.stats().decode_units;
+                        let t0 = Instant::now();
+                        let o = ctl.tick(k, &mut link);
+                        let dt = ns(t0.elapsed());
+                        plant.step(&o.setpoint, o.gripper);
+                        let units = ctl.stats().decode_units - units;
+                        rec.record(&o, &plant, dt, units, ctl.plan_chunk().map(|c| c.obs_tick));
+                        if rec.rec.wake_late_ns.len() < rec.rec.wake_late_ns.capacity() {
+                            rec.rec.wake_late_ns.push(ns(late));
                         }
-                        k = reached + 1;
-                    } else {
-                        k += 1;
+                        let done = Instant::now().saturating_duration_since(start);
+                        let reached = (done.as_nanos() / period.as_nanos()) as u64;
+                        if reached > k {
+                            // Finished after its period: a miss; skip the periods it overran.
+                            rec.rec.deadline_misses += 1;
+                            let skip = reached - k;
+                            rec.rec.skipped_periods += skip;
+                            for _ in 0..skip {
+                                plant.step(&o.setpoint, o.gripper);
+                            }
+                            k = reached + 1;
+                        } else {
+                            k += 1;
+                        }
                     }
-                }
-                let control = thread_allocations() - t0;
-                rec.rec.allocations_process = allocations() - a0;
-                rec.rec.periods = k;
+                    let control = thread_allocations() - t0;
+                    rec.rec.allocations_process = allocations() - a0;
+                    rec.rec.periods = k;
+                    shared.stop.store(true, Ordering::Relaxed);
+                    control
+                });
+                // A panicked thread counts as allocating: the loop's claim is not shown.
+                let control = control.join().unwrap_or(u64::MAX);
                 shared.stop.store(true, Ordering::Relaxed);
-                // A panicked policy thread counts as allocating: the loop's claim is not shown.
-                let policy = policy_thread.join().unwrap_or(u64::MAX);
-                rec.rec.allocations_in_loop = control.saturating_add(policy);
+                let (policy, cpus) = policy_thread.join().unwrap_or((u64::MAX, Vec::new()));
+                (control, policy, cpus)
             });
+            rec.rec.allocations_in_loop = control.saturating_add(policy);
+            sched.policy_cpus = cpus;
+            realtime::unlock_memory(&sched);
+            rec.rec.scheduling = fifo_priority.map(|_| sched);
         }
     }
     rec.rec.policy_sent = sender.sent;

@@ -244,15 +244,51 @@ fn the_loop_does_not_allocate() {
     );
     assert_eq!(mock.allocations_in_loop, 0);
     let spin = std::time::Duration::from_micros(100);
-    let rt = run(
-        Clock::RealTime { spin },
-        Input::Decoded,
-        1,
-        Faults::default(),
+    for fifo_priority in [None, Some(80)] {
+        let rt = run(
+            Clock::RealTime {
+                spin,
+                fifo_priority,
+            },
+            Input::Decoded,
+            1,
+            Faults::default(),
+        );
+        assert_eq!(rt.allocations_in_loop, 0, "{fifo_priority:?}");
+        assert!(rt.ticks > 0 && rt.periods >= 3000 && rt.wake_late_ns.len() as u64 == rt.ticks);
+        assert!(rt.stats.accepted > 0, "{:?}", rt.stats);
+        // Each part of the real-time scheduling is granted or its refusal says why.
+        match (fifo_priority, rt.scheduling) {
+            (None, s) => assert_eq!(s, None),
+            (Some(p), Some(s)) => {
+                let refused = |what: &str| s.refused.iter().any(|r| r.starts_with(what));
+                assert!(
+                    s.fifo_priority == Some(p) || refused("SCHED_FIFO 80: "),
+                    "{s:?}"
+                );
+                assert!(s.memory_locked || refused("mlockall"), "{s:?}");
+                assert!(
+                    s.control_cpu.is_some_and(|c| !s.policy_cpus.contains(&c))
+                        || refused("pin the control thread: "),
+                    "{s:?}"
+                );
+            }
+            (Some(_), None) => panic!("a real-time loop without its scheduling"),
+        }
+    }
+}
+
+#[test]
+fn a_priority_outside_fifos_range_is_refused_by_name() {
+    let mut s = firmware_sim::realtime::Scheduling::default();
+    firmware_sim::realtime::enter_control(100, &mut s);
+    assert_eq!(s.fifo_priority, None);
+    assert!(
+        s.refused
+            .iter()
+            .any(|r| r == "SCHED_FIFO 100: priorities run from 1 to 99"),
+        "{s:?}"
     );
-    assert_eq!(rt.allocations_in_loop, 0);
-    assert!(rt.ticks > 0 && rt.periods >= 3000 && rt.wake_late_ns.len() as u64 == rt.ticks);
-    assert!(rt.stats.accepted > 0, "{:?}", rt.stats);
 }
 
 #[test]
@@ -294,6 +330,13 @@ fn command_line_writes_the_report_and_figures() {
     assert!(r["accepted"].is_array());
     assert!(!r["safety_events"].as_array().unwrap().is_empty());
     assert!(r["jitter_histogram"].is_array());
+    // The default: SCHED_FIFO 80, granted or refused with the reason.
+    let sched = &r["scheduling"];
+    assert!(
+        sched["fifo_priority"].as_u64() == Some(80)
+            || sched["refused"].to_string().contains("SCHED_FIFO 80"),
+        "{sched}"
+    );
     for f in r["figures"].as_array().unwrap() {
         let bytes = std::fs::read(f.as_str().unwrap()).unwrap();
         assert_eq!(&bytes[1..4], b"PNG");
@@ -302,7 +345,7 @@ fn command_line_writes_the_report_and_figures() {
 
 #[test]
 fn bad_input_is_a_typed_error_not_a_panic() {
-    let cases: [(&[&str], &str); 7] = [
+    let cases: [(&[&str], &str); 8] = [
         (&["--grid", "4x4"], "expected NXxNYxNZ"),
         (&["--decode-bins", "0"], "unit.decode_bins = 0"),
         (&["--units-per-tick", "0"], "units_per_tick = 0"),
@@ -310,6 +353,7 @@ fn bad_input_is_a_typed_error_not_a_panic() {
         (&["--grid", "300x8x8"], "invalid grid axis"),
         (&["--input", "features"], "needs a trained head"),
         (&["--seconds", "0"], "--seconds 0 must be in"),
+        (&["--rt-priority", "100"], "--rt-priority"),
     ];
     for (args, msg) in cases {
         let out = Command::new(env!("CARGO_BIN_EXE_firmware-sim"))
