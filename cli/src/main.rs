@@ -439,7 +439,12 @@ fn check_compatible(model: &Model, ds: &Dataset) -> Result<(), TrainError> {
 }
 
 fn main() -> ExitCode {
-    match run(Cli::parse()) {
+    let cli = Cli::parse();
+    // The server writes to sockets, whose peers may go: a SIGPIPE must not end it.
+    if !matches!(cli.cmd, Cmd::Serve { .. }) {
+        actionmap_host::pipe::default_sigpipe();
+    }
+    match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("trainer: {e}");

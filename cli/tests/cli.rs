@@ -138,6 +138,21 @@ fn fit_inspect_eval_predict() {
     }
     let out = ok(&["inspect", &head]);
     assert!(text(&out.stdout).contains("xyz g"));
+    // Into a pipe already closed (`| head -0`): ended by SIGPIPE, quietly, not a panic.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_trainer"))
+        .args(["inspect", &head])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        !text(&out.stderr).contains("panicked"),
+        "{}",
+        text(&out.stderr)
+    );
+    assert!(!out.status.success());
 
     let report = s(&dir.path().join("report.json"));
     let out = ok(&["eval", &head, &feats, "--json", &report, "--batch", "7"]);

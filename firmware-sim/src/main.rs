@@ -368,6 +368,7 @@ fn run(a: &Args) -> Result<(), SimError> {
 }
 
 fn main() -> ExitCode {
+    actionmap_host::pipe::default_sigpipe();
     let args = Args::parse();
     match run(&args) {
         Ok(()) => ExitCode::SUCCESS,

@@ -13,6 +13,7 @@
 //! | [`atomic`] | atomic file writes |
 //! | [`canvas`] | the PNG canvas and bitmap text of every figure |
 //! | [`kernels`] | the core's full-grid kernels for this CPU (AVX-512, AVX2 or portable), chosen at run time |
+//! | [`pipe`] | a closed output pipe ends a binary quietly, not with a panic |
 //!
 //! No training (faer, rayon) and no networking (tokio) here: the simulator links this crate
 //! without either.
@@ -22,6 +23,7 @@ pub mod atomic;
 pub mod canvas;
 pub mod features;
 pub mod kernels;
+pub mod pipe;
 pub mod reference;
 pub mod select;
 pub mod synthetic;

@@ -92,6 +92,7 @@ fn run(a: &Args) -> Result<(), TrainError> {
 }
 
 fn main() -> ExitCode {
+    actionmap_host::pipe::default_sigpipe();
     let a = Args::parse();
     match run(&a) {
         Ok(()) => ExitCode::SUCCESS,
