@@ -12,7 +12,7 @@ use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::Barrier;
 use std::time::{Duration, Instant};
 
-use actionmap_controller::{Config, Controller, Event, Frame, Msg, Output, QueueLink, AXES};
+use actionmap_controller::{Config, Controller, Event, Frame, Link, Msg, Output, QueueLink, AXES};
 use actionmap_core::Head;
 use actionmap_host::kernels::Dispatch;
 use heapless::spsc::{Consumer, Producer, Queue};
@@ -327,6 +327,25 @@ fn ns(d: Duration) -> u32 {
     u32::try_from(d.as_nanos()).unwrap_or(u32::MAX)
 }
 
+/// One tick at `now`: the controller's (timed), the plant stepped to its setpoint, the tick
+/// recorded.
+fn tick<'f, L: Link<'f>>(
+    ctl: &mut Controller<'_, 'f, 16, 256, Dispatch>,
+    link: &mut L,
+    plant: &mut Plant,
+    rec: &mut Recorder,
+    now: u64,
+) -> Output {
+    let units = ctl.stats().decode_units;
+    let t0 = Instant::now();
+    let o = ctl.tick(now, link);
+    let dt = ns(t0.elapsed());
+    plant.step(&o.setpoint, o.gripper);
+    let units = ctl.stats().decode_units - units;
+    rec.record(&o, plant, dt, units, ctl.plan_chunk().map(|c| c.obs_tick));
+    o
+}
+
 /// Runs the loop. `head` is given for features input (the controller runs its forward pass).
 pub fn run(
     setup: &Setup,
@@ -390,13 +409,7 @@ pub fn run(
                         sender.deliver(msg);
                     }
                 }
-                let units = ctl.stats().decode_units;
-                let t0 = Instant::now();
-                let o = ctl.tick(now, &mut link);
-                let dt = ns(t0.elapsed());
-                plant.step(&o.setpoint, o.gripper);
-                let units = ctl.stats().decode_units - units;
-                rec.record(&o, &plant, dt, units, ctl.plan_chunk().map(|c| c.obs_tick));
+                tick(&mut ctl, &mut link, &mut plant, &mut rec, now);
             }
             rec.rec.allocations_process = allocations() - a0;
             rec.rec.allocations_in_loop = thread_allocations() - t0;
@@ -458,13 +471,7 @@ pub fn run(
                         wait_until(deadline, spin);
                         let late = Instant::now().saturating_duration_since(deadline);
                         shared.publish(k, &plant.pose);
-                        let units = ctl.stats().decode_units;
-                        let t0 = Instant::now();
-                        let o = ctl.tick(k, &mut link);
-                        let dt = ns(t0.elapsed());
-                        plant.step(&o.setpoint, o.gripper);
-                        let units = ctl.stats().decode_units - units;
-                        rec.record(&o, &plant, dt, units, ctl.plan_chunk().map(|c| c.obs_tick));
+                        let o = tick(&mut ctl, &mut link, &mut plant, &mut rec, k);
                         if rec.rec.wake_late_ns.len() < rec.rec.wake_late_ns.capacity() {
                             rec.rec.wake_late_ns.push(ns(late));
                         }
