@@ -1,7 +1,9 @@
 //! Real-time scheduling of the simulator's loop, the way a robot's control loop is run
 //! (ros2_control's controller manager asks for `SCHED_FIFO` too):
 //!
-//! 1. the process's pages are locked in memory (`mlockall`), so the loop faults none in;
+//! 1. the process's pages are locked in memory (`mlockall`) before the loop's threads start, so
+//!    the buffers it preallocated are never faulted in during the loop (the threads' own stacks
+//!    come after, and are touched once);
 //! 2. the control thread runs at a `SCHED_FIFO` priority, on a CPU of its own (the last one);
 //! 3. the policy thread runs on the other CPUs, under the normal scheduler.
 //!
