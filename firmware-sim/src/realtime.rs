@@ -81,8 +81,8 @@ fn pin(_: &[usize]) -> std::io::Result<()> {
 }
 
 /// The CPU the control thread takes and those left to the policy: the last allowed one and the
-/// rest, or why not.
-fn split_cpus() -> Result<(usize, Vec<usize>), String> {
+/// rest, or why not. Read once per run; [`enter_control`] and [`enter_policy`] take its parts.
+pub fn split_cpus() -> Result<(usize, Vec<usize>), String> {
     let mut cpus = allowed_cpus().map_err(|e| format!("sched_getaffinity: {e}"))?;
     match cpus.pop() {
         Some(control) if !cpus.is_empty() => Ok((control, cpus)),
@@ -111,10 +111,10 @@ pub fn unlock_memory(s: &Scheduling) {
     }
 }
 
-/// Makes the calling thread the control thread: pinned to the last allowed CPU, then
-/// `SCHED_FIFO` at `priority` (1 to 99).
-pub fn enter_control(priority: u8, s: &mut Scheduling) {
-    match split_cpus().and_then(|(cpu, _)| {
+/// Makes the calling thread the control thread: pinned to `cpu` ([`split_cpus`]'s, or why
+/// there is none), then `SCHED_FIFO` at `priority` (1 to 99).
+pub fn enter_control(priority: u8, cpu: Result<usize, &str>, s: &mut Scheduling) {
+    match cpu.map_err(str::to_string).and_then(|cpu| {
         pin(&[cpu]).map_err(|e| format!("sched_setaffinity to CPU {cpu}: {e}"))?;
         Ok(cpu)
     }) {
@@ -140,11 +140,11 @@ pub fn enter_control(priority: u8, s: &mut Scheduling) {
     }
 }
 
-/// Pins the calling thread (the policy's) to the CPUs the control thread leaves; returns them
-/// (empty when it could not be pinned: the control thread then shares them all).
-pub fn enter_policy() -> Vec<usize> {
-    match split_cpus() {
-        Ok((_, rest)) if pin(&rest).is_ok() => rest,
-        _ => Vec::new(),
+/// Pins the calling thread (the policy's) to `cpus`, those the control thread leaves; returns
+/// them, or nothing when it could not be pinned (the control thread then shares them all).
+pub fn enter_policy(cpus: &[usize]) -> Vec<usize> {
+    match pin(cpus) {
+        Ok(()) => cpus.to_vec(),
+        Err(_) => Vec::new(),
     }
 }

@@ -431,16 +431,21 @@ pub fn run(
             let faults = setup.faults;
             let input = setup.input;
             let mut sched = Scheduling::default();
+            let cpus = fifo_priority.map(|_| realtime::split_cpus());
             if fifo_priority.is_some() {
                 realtime::lock_memory(&mut sched);
             }
             let start = Instant::now() + Duration::from_millis(20);
-            let (control, policy, cpus) = std::thread::scope(|s| {
+            let (control, policy, pinned) = std::thread::scope(|s| {
                 let (shared, barrier) = (&shared, &barrier);
                 let policy = &mut policy;
                 let sender = &mut sender;
+                let rest = match &cpus {
+                    Some(Ok((_, rest))) => Some(rest.as_slice()),
+                    _ => None,
+                };
                 let policy_thread = s.spawn(move || {
-                    let cpus = fifo_priority.map(|_| realtime::enter_policy());
+                    let pinned = rest.map(realtime::enter_policy);
                     barrier.wait();
                     let a0 = thread_allocations();
                     let mut k = 0u32;
@@ -454,13 +459,14 @@ pub fn run(
                             }
                         }
                     }
-                    (thread_allocations() - a0, cpus.unwrap_or_default())
+                    (thread_allocations() - a0, pinned.unwrap_or_default())
                 });
                 // The loop has a thread of its own, so that its scheduling ends with it.
                 let sched = &mut sched;
                 let control = s.spawn(|| {
-                    if let Some(p) = fifo_priority {
-                        realtime::enter_control(p, sched);
+                    if let (Some(p), Some(cpus)) = (fifo_priority, &cpus) {
+                        let cpu = cpus.as_ref().map(|c| c.0).map_err(String::as_str);
+                        realtime::enter_control(p, cpu, sched);
                     }
                     barrier.wait();
                     rec.rec.allocations_startup = allocations();
@@ -493,17 +499,16 @@ pub fn run(
                     let control = thread_allocations() - t0;
                     rec.rec.allocations_process = allocations() - a0;
                     rec.rec.periods = k;
-                    shared.stop.store(true, Ordering::Relaxed);
                     control
                 });
                 // A panicked thread counts as allocating: the loop's claim is not shown.
                 let control = control.join().unwrap_or(u64::MAX);
                 shared.stop.store(true, Ordering::Relaxed);
-                let (policy, cpus) = policy_thread.join().unwrap_or((u64::MAX, Vec::new()));
-                (control, policy, cpus)
+                let (policy, pinned) = policy_thread.join().unwrap_or((u64::MAX, Vec::new()));
+                (control, policy, pinned)
             });
             rec.rec.allocations_in_loop = control.saturating_add(policy);
-            sched.policy_cpus = cpus;
+            sched.policy_cpus = pinned;
             realtime::unlock_memory(&sched);
             rec.rec.scheduling = fifo_priority.map(|_| sched);
         }

@@ -281,7 +281,7 @@ fn the_loop_does_not_allocate() {
 #[test]
 fn a_priority_outside_fifos_range_is_refused_by_name() {
     let mut s = firmware_sim::realtime::Scheduling::default();
-    firmware_sim::realtime::enter_control(100, &mut s);
+    firmware_sim::realtime::enter_control(100, Err("not pinned here"), &mut s);
     assert_eq!(s.fifo_priority, None);
     assert!(
         s.refused

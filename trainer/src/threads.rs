@@ -2,11 +2,12 @@
 //! them, the training thread one of its threads.
 //!
 //! An f32 fit's weights depend on how its products are split ([`par`], `--threads`), never on
-//! how many threads run the pieces (a bf16 fit's depend on neither): one thread running two-way products trains the weights of two
-//! threads, bit for bit (`cli/tests/threads.rs`). So the pool takes only the cores that are free
-//! when it is built ([`free_cores`]): with another process keeping one of two cores busy, two
-//! threads trained the published head at 1.52 s a step, one at 1.03 s, because every parallel
-//! loop waits for the thread that shares its core with the other process.
+//! how many threads run the pieces (a bf16 fit's depend on neither): one thread running
+//! two-way products trains the weights of two threads, bit for bit (`cli/tests/threads.rs`).
+//! So the pool takes only the cores that are free when it is built ([`free_cores`]): with
+//! another process keeping one of two cores busy, two threads trained the published head at
+//! 1.52 s a step, one at 1.03 s, because every parallel loop waits for the thread that shares
+//! its core with the other process.
 //!
 //! Rayon's default pool leaves the calling thread outside: every parallel loop is handed to a
 //! worker while the caller sleeps, and the workers spin for a while after each loop. Here the
