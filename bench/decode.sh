@@ -11,11 +11,13 @@
 #    venv target/bench-venv) and the PyTorch path (bench/decode_torch.py, torch.topk; pinned by
 #    bench/requirements-torch.txt, in target/torch-venv, ~4.5 GB the first time) on those same
 #    logits, pinned to the same core with one BLAS/OpenMP/torch thread;
-# 4. runs DECODE_ROUNDS - 1 more rounds of the ratio's two sides alone, alternated: the host
-#    path's action and chunk on the random and noise logits, then torch.topk's on the same (the
-#    machine's pace drifts by 10 % between runs, so one round's ratio is one draw);
+# 4. runs DECODE_ROUNDS - 1 more rounds of the checked sides alone, alternated: the host
+#    path's action and chunk on every ordering, then torch.topk's on the random and noise
+#    logits (the machine's pace drifts by 10 % between runs, and a disturbed round runs every
+#    case ~1.6x slow, so one round is one draw);
 # 5. prints a Markdown table of the medians (bench/decode_report.py) and exits non-zero if a
-#    target is missed (on the random and noise logits, the medians over the rounds): every
+#    target is missed (the per-slot times, their ratios to random and the torch.topk ratios on
+#    their medians over the rounds): every
 #    ordering (noise included) <= 6 us per 7-D action and per slot of
 #    the 8-slot chunk, >= 15x the torch.topk path on the random and noise logits, adversarial
 #    orderings within 3x of random (the top-k decoder, and the mode-seeking and chain decoders
@@ -88,10 +90,10 @@ ${pin[@]+"${pin[@]}"} "$torch_py" bench/decode_torch.py "$logits" \
 rounds="${DECODE_ROUNDS:-5}"
 rm -rf "${logits:?}/rounds"
 for ((r = 2; r <= rounds; r++)); do
-    echo "== round $r of $rounds: the host path, then torch.topk (random and noise)" >&2
+    echo "== round $r of $rounds: the host path (every ordering), then torch.topk (random and noise)" >&2
     # shellcheck disable=SC2086 # BENCH_ARGS is a list of words on purpose
     CRITERION_HOME="$logits/rounds/$r" ${pin[@]+"${pin[@]}"} cargo bench --quiet \
-        -p actionmap-infer --bench decode -- '^decode_(action|chunk8)/(random|noise)$' \
+        -p actionmap-infer --bench decode -- '^decode_(action|chunk8)/' \
         ${BENCH_ARGS:-} >&2
     ${pin[@]+"${pin[@]}"} "$torch_py" bench/decode_torch.py "$logits" --cases random,noise \
         --out "$logits/rounds/$r/torch.json" --budget "${NUMPY_BUDGET:-0.6}" >&2

@@ -11,10 +11,10 @@ presorted input); every adversarial ordering within 3x of random; numpy >= 10x s
 random logits (the other orderings are reported: ``argpartition`` is fastest on presorted input).
 Each row also says how far it is from the floor: the measured read-once pass (every logit
 loaded and compared once) and the ~2 us of reading the 276 KB of one action's logits from L2.
-On the ``random`` and ``noise`` logits the ``torch.topk`` ratio and the time per slot are checked
-on their medians over the rounds: the full run, then the ``rounds/N/`` that ``bench/decode.sh``
-adds (Criterion's estimates and a ``torch.json`` each, the two sides alternated); the other
-orderings on the full run.
+The time per slot of every ordering, its ratio to random and, on the ``random`` and ``noise``
+logits, the ``torch.topk`` ratio are checked on their medians over the rounds: the full run,
+then the ``rounds/N/`` that ``bench/decode.sh`` adds (Criterion's estimates of every ordering and
+a ``torch.json`` of the two a head emits, the two sides alternated).
 """
 
 import argparse
@@ -86,6 +86,8 @@ def main():
         rust = {c: median_us(crit, group, c) for c in CASES}
         floor = median_us(crit, "read_once", floor_case) / slots
         base = rust["random"]
+        # Every round's time of every ordering (round 1 is the full run).
+        ours = {c: [median_us(where, group, c) for where, _ in with_torch] for c in CASES}
         for c in CASES:
             per_slot = rust[c] / slots
             port = median_us(crit, portable, c) / slots
@@ -96,24 +98,28 @@ def main():
                 f"| {per_slot / floor:.1f}x | {per_slot / FLOOR_US:.1f}x | {np_us:.1f} "
                 f"| {np_us / rust[c]:.0f}x | {t_us:.1f} | {t_us / rust[c]:.1f}x |")
             limit = ACTION_US if slots == 1 else SLOT_US
+            slot_mid = statistics.median(ours[c]) / slots
+            rel_mid = statistics.median(us / r for us, r in zip(ours[c], ours["random"]))
             if c in HEAD_CASES:
-                ours = [median_us(where, group, c) for where, _ in with_torch]
-                ratios = [t["cases"][c][key] / us for us, (_, t) in zip(ours, with_torch)]
-                mid, slot_mid = statistics.median(ratios), statistics.median(ours) / slots
+                ratios = [t["cases"][c][key] / us for us, (_, t) in zip(ours[c], with_torch)]
+                mid = statistics.median(ratios)
                 round_rows.append(
                     f"| {unit}, {c} | "
-                    + " | ".join(f"{x:.1f}x, {us / slots:.2f}" for x, us in zip(ratios, ours))
+                    + " | ".join(f"{x:.1f}x, {us / slots:.2f}" for x, us in zip(ratios, ours[c]))
                     + f" | **{mid:.1f}x, {slot_mid:.2f}** |")
-                if slot_mid > limit:
-                    missed.append(f"{group}/{c}: {slot_mid:.2f} us per slot, the median of "
-                                  f"{len(ours)} rounds (> {limit:g} us)")
                 if mid < TORCH_X:
                     missed.append(f"{group}/{c}: only {mid:.2f}x the torch.topk path, the median "
                                   f"of {len(ratios)} rounds (< {TORCH_X:g}x)")
-            elif per_slot > limit:
-                missed.append(f"{group}/{c}: {per_slot:.2f} us per slot (> {limit:g} us)")
-            if c != "random" and vs_random > ADVERSARIAL_X:
-                missed.append(f"{group}/{c} is {vs_random:.2f}x random (> {ADVERSARIAL_X}x)")
+            else:
+                round_rows.append(
+                    f"| {unit}, {c} | " + " | ".join(f"{us / slots:.2f}" for us in ours[c])
+                    + f" | **{slot_mid:.2f}** |")
+            if slot_mid > limit:
+                missed.append(f"{group}/{c}: {slot_mid:.2f} us per slot, the median of "
+                              f"{len(ours[c])} rounds (> {limit:g} us)")
+            if c != "random" and rel_mid > ADVERSARIAL_X:
+                missed.append(f"{group}/{c} is {rel_mid:.2f}x random, the median of "
+                              f"{len(ours[c])} rounds (> {ADVERSARIAL_X}x)")
             if c == "random" and np_us / rust[c] < NUMPY_X:
                 missed.append(f"{group}/{c}: numpy only {np_us / rust[c]:.1f}x slower "
                               f"(< {NUMPY_X}x)")
@@ -147,8 +153,9 @@ def main():
     print("\n".join(rows))
     print()
     n = len(with_torch)
-    print(f"`torch.topk` / Rust and the Rust time per slot (us) in {n} rounds, the two sides "
-          "alternated (round 1 is the table above; both targets are on the medians):")
+    print(f"The Rust time per slot (us) and, on the logits a head emits, `torch.topk` / Rust in "
+          f"{n} rounds, the two sides alternated (round 1 is the table above; the targets are "
+          "on the medians):")
     print()
     print("| case | " + " | ".join(f"round {i + 1}" for i in range(n)) + " | median |")
     print("| --- |" + " ---: |" * (n + 1))
