@@ -10,15 +10,17 @@
 # and `--precision bf16`, the latter only where the CPU has avx512_bf16) and the
 # package's PyTorch module (python/bench/train_torch.py, f32 and bf16 autocast, 2 threads, fused
 # AdamW; bf16 only on a CPU with bf16 instructions; f32 on one thread as a reference) alternate,
-# one process each per round, ROUNDS rounds; the table gives the medians over rounds of each
-# round's median step, the peak RSS, and the ratios. The same again while another process keeps
+# one process each per round, ROUNDS rounds, with the cores' register-only f32 and bf16 peak
+# rates in every round too (the peak example: a shared VM's pace moves them by a third); the
+# table gives the medians over rounds of each round's median step, its share of that peak, the
+# peak RSS, and the ratios. The same again while another process keeps
 # one core busy (a spinning python3). Exits 1 if a target of issue #11 is missed
 # (python/bench/train_report.py).
 # Usage: bash bench/train.sh [steps]      ROUNDS=N (default 5)   TORCH=0 skips PyTorch
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 steps=${1:-5}
-cargo build --release -q -p actionmap-trainer --example throughput
+cargo build --release -q -p actionmap-trainer --example throughput --example peak
 bin=target/release/examples/throughput
 echo "| head | params | s / step (median) | GFLOP/s | faer GEMM GFLOP/s | % of GEMM | peak RSS (MB) | params+moments+activations+tile (MB) |"
 echo "|---|---:|---:|---:|---:|---:|---:|---:|"
@@ -40,7 +42,8 @@ raw=$(mktemp)
 spin=
 trap 'rm -f "$raw"; [[ -n $spin ]] && kill "$spin" 2>/dev/null' EXIT
 # Side 0 is the trainer, 1 and 2 PyTorch f32 and bf16, 3 PyTorch f32 on one thread (a reference,
-# not a target); each prints name, params, s / step, ...
+# not a target), 4 the trainer's bf16, 5 the cores' peak rates; each prints name, params,
+# s / step (the peak: GFLOP/s), ...
 side() {
     case $1 in
         0) "$bin" published "$steps" --no-probe ;;
@@ -48,14 +51,15 @@ side() {
         2) "$py" python/bench/train_torch.py --dtype bf16 --steps "$steps" ;;
         3) "$py" python/bench/train_torch.py --dtype f32 --threads 1 --steps "$steps" ;;
         4) "$bin" published "$steps" --no-probe --bf16 ;;
+        5) target/release/examples/peak ;;
     esac
 }
 # PyTorch emulates bf16 autocast on a CPU without bf16 instructions (minutes a step), and the
 # trainer's bf16 products fall back to portable code: both bf16 sides are skipped there, and
 # the report leaves their rows out.
-sides=(0 1 2 3 4)
+sides=(0 1 2 3 4 5)
 if ! grep -qwE 'avx512_bf16|amx_bf16' /proc/cpuinfo; then
-    sides=(0 1 3)
+    sides=(0 1 3 5)
     echo "no avx512_bf16 / amx_bf16 on this CPU: the bf16 sides (PyTorch autocast, trainer --precision bf16) are skipped" >&2
 fi
 for load in quiet loaded; do

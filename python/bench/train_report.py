@@ -1,6 +1,9 @@
 """The table of `bench/train.sh`'s training-step comparison, from its raw lines: load, side
 name, parameters, seconds per step, then (trainer) GFLOP/s, GEMM rate, % of GEMM, peak RSS,
-budget or (PyTorch) peak RSS. Medians over rounds; each PyTorch side's ratios against the
+budget or (PyTorch) peak RSS; and the cores' register-only peak rates (`peak f32`,
+`peak bf16`: name, `-`, GFLOP/s), each side's step shown as a share of the peak of its
+precision measured in the same rounds (the step's FLOPs from the trainer's GFLOP/s). Medians
+over rounds; each PyTorch side's ratios against the
 trainer's row of the same precision (`trainer fit --precision bf16` against autocast, f32
 otherwise; the f32 row where the bf16 one is absent). Exits 1 if a target of issue #11 is
 missed: the trainer's step at least 2x PyTorch f32's and 1.7x PyTorch bf16 autocast's on the
@@ -15,6 +18,9 @@ import sys
 
 TRAINER = "published"
 TRAINER_BF16 = "published bf16"
+# The peak each side's share is of: its products' precision.
+PEAK = {TRAINER: "peak f32", TRAINER_BF16: "peak bf16", "torch f32": "peak f32",
+        "torch bf16": "peak bf16", "torch f32 1t": "peak f32"}
 # PyTorch on one thread: a reference, not a target (what a user who sets
 # torch.set_num_threads(1) under load gets); neither its speed nor its RSS is checked.
 REFERENCE = "torch f32 1t"
@@ -32,9 +38,10 @@ RSS_RATIO = 0.5
 
 def main() -> None:
     rows = [line.rstrip("\n").split("\t") for line in open(sys.argv[1]) if line.strip()]
-    print("| machine | side | params | s / step | peak RSS (MB) | trainer's speed-up "
-          "| trainer's RSS / side's |")
-    print("|---|---|---:|---:|---:|---:|---:|")
+    print("| machine | side | params | s / step | share of the cores' peak | peak RSS (MB) "
+          "| trainer's speed-up | trainer's RSS / side's |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|")
+    peaks = []
     missed, met = [], []
     for load in ("quiet", "loaded"):
         by_side: dict[str, list[list[str]]] = {}
@@ -43,6 +50,11 @@ def main() -> None:
                 by_side.setdefault(r[1], []).append(r)
         if TRAINER not in by_side:
             continue
+        peak = {k: statistics.median(float(r[3]) for r in v)
+                for k, v in by_side.items() if k.startswith("peak")}
+        peaks += [f"{load}: {k.removeprefix('peak ')} {v:.0f} GFLOP/s" for k, v in peak.items()]
+        # The step's FLOPs, GFLOP: the trainer's s / step times its GFLOP/s.
+        gflop = statistics.median(float(r[3]) * float(r[4]) for r in by_side[TRAINER])
         # The trainer's lines have their peak RSS second to last, PyTorch's last.
         ours = (TRAINER, TRAINER_BF16)
         med = {k: (statistics.median(float(r[3]) for r in v),
@@ -57,8 +69,10 @@ def main() -> None:
             step, rss, params, n = med[k]
             up = "" if k in ours else f"{step / mine[0]:.2f}x ({SIDES[peer]})"
             ratio = "" if k in ours else f"{mine[1] / rss:.2f}"
-            print(f"| {load} | {name} ({n} rounds) | {params} | {step:.3f} | {rss:.0f} | {up} "
-                  f"| {ratio} |")
+            of = peak.get(PEAK[k])
+            share = f"{100 * gflop / step / of:.0f} %" if of else "-"
+            print(f"| {load} | {name} ({n} rounds) | {params} | {step:.3f} | {share} | {rss:.0f} "
+                  f"| {up} | {ratio} |")
             if k in ours:
                 continue
             name = f"{name}, {SIDES[peer]}"
@@ -71,6 +85,11 @@ def main() -> None:
             line = f"{load}, peak RSS against {name}: {mine[1] / rss:.2f}x (target <= {RSS_RATIO:g}x)"
             (met if mine[1] / rss <= RSS_RATIO else missed).append(line)
     print()
+    if peaks:
+        print("The cores' peak (register-only FMAs / `vdpbf16ps` on every core at once, "
+              "`cargo run --release -p actionmap-trainer --example peak`), medians over the "
+              "rounds: " + "; ".join(peaks) + ".")
+        print()
     for line in met:
         print(f"- met: {line}")
     for line in missed:
