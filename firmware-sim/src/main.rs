@@ -68,6 +68,11 @@ struct Args {
     /// this many units per tick is decoded early instead of over the whole spread.
     #[arg(long, default_value_t = 8)]
     spread_min_units: u8,
+    /// What one top-k decode unit counts as in the spread's per-tick share (1: every unit
+    /// alike). On the host a decode unit, reading logits the policy thread has just written,
+    /// costs about 3x a confidence unit: `--example unit_cost` and the README's table.
+    #[arg(long, default_value_t = 3)]
+    decode_weight: u8,
     /// Logits a top-k decode unit reads (the Cortex-M7's unit: 1024). On the host 4096 makes a
     /// chunk-maxima unit cost about what a 512-bin confidence unit does.
     #[arg(long, default_value_t = 4096)]
@@ -184,6 +189,7 @@ fn run(a: &Args) -> Result<(), SimError> {
             ticks => Pace::Spread {
                 ticks,
                 min_units: a.spread_min_units,
+                decode_weight: a.decode_weight,
             },
         },
         unit: UnitSize {
@@ -289,6 +295,7 @@ fn run(a: &Args) -> Result<(), SimError> {
         "units_per_tick": a.units_per_tick,
         "spread_ticks": a.spread_ticks,
         "spread_min_units": a.spread_min_units,
+        "decode_weight": a.decode_weight,
         "unit": {
             "forward_macs": config.unit.forward_macs,
             "decode_bins": config.unit.decode_bins,

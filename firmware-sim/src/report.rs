@@ -256,6 +256,7 @@ impl Report {
                 "rejected": s.rejected,
                 "superseded": s.superseded,
                 "decode_units": s.decode_units,
+                "topk_units": s.topk_units,
                 "late_decodes": s.late_decodes,
                 "holds": s.holds,
                 "slowed_steps": s.slowed_steps,

@@ -190,6 +190,7 @@ fn the_spread_pace_decodes_every_frame_within_its_ticks_in_even_shares() {
         host(Pace::Spread {
             ticks: budget,
             min_units: 1,
+            decode_weight: 1,
         }),
         ticks,
     );
@@ -227,6 +228,7 @@ fn the_spread_pace_decodes_every_frame_within_its_ticks_in_even_shares() {
         host(Pace::Spread {
             ticks: 2,
             min_units: 1,
+            decode_weight: 1,
         }),
         ticks,
     );

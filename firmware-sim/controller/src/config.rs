@@ -64,11 +64,17 @@ pub enum Pace {
     /// the count, while the surplus fits the reserve tick; [`crate::Stats::late_decodes`]
     /// counts the others). `ticks` should leave room before the next frame arrives: a frame
     /// arriving first supersedes the one in progress.
+    ///
+    /// Units are counted by cost: a top-k decode unit as `decode_weight` units, every other
+    /// kind as one, so that a tick of decode units costs about what a tick of confidence units
+    /// does (the counts, the shares, `min_units` and the cap are all in these units).
     Spread {
         /// Ticks from a frame's arrival within which its decode should finish.
         ticks: u32,
         /// Fewest units a tick runs while the frame is pending (1 to `units_per_tick`).
         min_units: u8,
+        /// What one top-k decode unit counts as (1 to `units_per_tick`; 1: every unit alike).
+        decode_weight: u8,
     },
 }
 
@@ -145,18 +151,28 @@ impl Config {
                 return Err(Error::Config { field, value: 0.0 });
             }
         }
-        if let Pace::Spread { ticks, min_units } = self.pace {
+        if let Pace::Spread {
+            ticks,
+            min_units,
+            decode_weight,
+        } = self.pace
+        {
             if ticks == 0 {
                 return Err(Error::Config {
                     field: "pace.ticks",
                     value: 0.0,
                 });
             }
-            if min_units == 0 || min_units > self.units_per_tick {
-                return Err(Error::Config {
-                    field: "pace.min_units",
-                    value: f32::from(min_units),
-                });
+            for (field, v) in [
+                ("pace.min_units", min_units),
+                ("pace.decode_weight", decode_weight),
+            ] {
+                if v == 0 || v > self.units_per_tick {
+                    return Err(Error::Config {
+                        field,
+                        value: f32::from(v),
+                    });
+                }
             }
         }
         self.limits.validate()?;

@@ -20,7 +20,7 @@ use crate::event::{Event, HoldReason, Reject};
 use crate::gate::Verdict;
 use crate::gripper::Debounce;
 use crate::interp::Plan;
-use crate::job::{confidence_decoder, Ctx, Job, Progress};
+use crate::job::{confidence_decoder, Ctx, Job, Progress, UnitKind};
 use crate::limits::{Clip, Limiter};
 use crate::queue::{Link, Msg, Payload};
 use crate::watchdog::Watchdog;
@@ -77,6 +77,8 @@ pub struct Stats {
     pub superseded: u64,
     /// Decode units run.
     pub decode_units: u64,
+    /// Of those, steps of a branch's top-k decode ([`UnitKind::Decode`]).
+    pub topk_units: u64,
     /// Frames decoded after their [`Pace::Spread`] ticks had passed.
     pub late_decodes: u64,
     /// Holds entered.
@@ -115,10 +117,11 @@ pub struct Controller<'a, 'f, const K: usize = 16, const M: usize = 256, Kr = Po
     limiter: Limiter,
     plan: Option<Plan>,
     job: Option<Job<'f>>,
-    /// The tick the job arrived in and the units it has run.
+    /// The tick the job arrived in and the units it has run (weighted as the budget is).
     job_start: u64,
     job_units: u32,
-    /// Units the last decoded frame of each payload (logits, features) took; 0: none yet.
+    /// Units (weighted) the last decoded frame of each payload (logits, features) took; 0:
+    /// none yet.
     frame_units: [u32; 2],
     watchdog: Watchdog,
     gripper: Debounce,
@@ -429,10 +432,16 @@ impl<'a, 'f, const K: usize, const M: usize, Kr: Kernels> Controller<'a, 'f, K, 
         link.release(job.into_buffer());
     }
 
-    /// The decode units the pending job may run at `now` ([`Pace`]).
+    /// The decode units the pending job may run at `now` ([`Pace`]; with [`Pace::Spread`] in
+    /// the units of [`Controller::unit_weight`]).
     fn tick_budget(&self, now: u64) -> u32 {
         let cap = u32::from(self.cfg.units_per_tick);
-        let (Pace::Spread { ticks, min_units }, Some(job)) = (self.cfg.pace, self.job.as_ref())
+        let (
+            Pace::Spread {
+                ticks, min_units, ..
+            },
+            Some(job),
+        ) = (self.cfg.pace, self.job.as_ref())
         else {
             return cap;
         };
@@ -450,6 +459,15 @@ impl<'a, 'f, const K: usize, const M: usize, Kr: Kernels> Controller<'a, 'f, K, 
         share.max(u32::from(min_units)).min(cap)
     }
 
+    /// What the next unit of `job` counts as in the budget: a top-k decode unit as
+    /// [`Pace::Spread`]'s `decode_weight`, any other unit (or any unit of [`Pace::Fixed`]) as 1.
+    fn unit_weight(&self, job: &Job<'_>) -> u32 {
+        match (self.cfg.pace, job.next_kind()) {
+            (Pace::Spread { decode_weight, .. }, UnitKind::Decode) => u32::from(decode_weight),
+            _ => 1,
+        }
+    }
+
     /// Spends the tick's decode budget on the pending job.
     fn work_units<L: Link<'f>>(
         &mut self,
@@ -458,7 +476,12 @@ impl<'a, 'f, const K: usize, const M: usize, Kr: Kernels> Controller<'a, 'f, K, 
         events: &mut heapless::Vec<Event, MAX_EVENTS>,
         accepted: &mut Option<u32>,
     ) {
-        for _ in 0..self.tick_budget(now) {
+        let budget = self.tick_budget(now);
+        let mut spent = 0u32;
+        while spent < budget {
+            let Some(weight) = self.job.as_ref().map(|j| self.unit_weight(j)) else {
+                break;
+            };
             let Some(job) = self.job.as_mut() else { break };
             let carries = matches!(self.decoder, Decoder::Chain(c) if c.carry != Carry::Off);
             let anchor = if carries && job.chooses_next() {
@@ -481,7 +504,11 @@ impl<'a, 'f, const K: usize, const M: usize, Kr: Kernels> Controller<'a, 'f, K, 
                 kernels: &self.kernels,
             };
             self.stats.decode_units += 1;
-            self.job_units = self.job_units.saturating_add(1);
+            if job.next_kind() == UnitKind::Decode {
+                self.stats.topk_units += 1;
+            }
+            spent = spent.saturating_add(weight);
+            self.job_units = self.job_units.saturating_add(weight);
             let progress = job.unit(&mut ctx);
             let (seq, payload) = (job.seq(), job.payload());
             if progress == Progress::Pending {

@@ -9,8 +9,8 @@
 //! 2. spends a bounded number of decode units on a pending frame ([`job`]): a bounded step of
 //!    a slot's forward pass, of a branch's top-k decode or of its confidence (sizes in
 //!    [`Config::unit`]), or a chain's choice; [`Config::units_per_tick`] of them, or with
-//!    [`Pace::Spread`] the frame's units spread evenly over the ticks until it is due,
-//!    [`Config::units_per_tick`] at most,
+//!    [`Pace::Spread`] the frame's units spread evenly over the ticks until it is due (a
+//!    top-k unit counted as several, by its cost), [`Config::units_per_tick`] at most,
 //! 3. checks the newest chunk ([`chunk`]: finite, in range, fresh, in order) and makes it the
 //!    plan, skipping the steps its age already covers ([`interp`]),
 //! 4. advances the reference along the plan's per-step deltas at the policy's control rate,

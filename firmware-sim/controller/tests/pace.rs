@@ -65,6 +65,8 @@ fn frames(spec: &HeadSpec, n: usize) -> Vec<Vec<f32>> {
 /// What a run saw: per tick the units run; per accepted frame its tick and chunk.
 struct Run {
     units: Vec<u32>,
+    /// Of each tick's units, the top-k decode's.
+    topk: Vec<u32>,
     accepted: Vec<(u64, Option<Chunk>)>,
     late: u64,
 }
@@ -85,6 +87,7 @@ fn run_on(spec: HeadSpec, cfg: Config, data: &mut [Vec<f32>], period: u64, ticks
     let mut bufs = data.iter_mut().enumerate();
     let mut run = Run {
         units: Vec::new(),
+        topk: Vec::new(),
         accepted: Vec::new(),
         late: 0,
     };
@@ -100,7 +103,7 @@ fn run_on(spec: HeadSpec, cfg: Config, data: &mut [Vec<f32>], period: u64, ticks
                 tx.enqueue(Msg::Frame(frame)).unwrap();
             }
         }
-        let before = ctl.stats().decode_units;
+        let (before, topk) = (ctl.stats().decode_units, ctl.stats().topk_units);
         let out = ctl.tick(now, &mut link);
         // A frame superseded or refused would mean the pace lost it (low confidence is the
         // flat frame's own).
@@ -111,6 +114,7 @@ fn run_on(spec: HeadSpec, cfg: Config, data: &mut [Vec<f32>], period: u64, ticks
             );
         }
         run.units.push((ctl.stats().decode_units - before) as u32);
+        run.topk.push((ctl.stats().topk_units - topk) as u32);
         if out.accepted.is_some() {
             // The plan, unless the gate dropped it at once.
             run.accepted.push((now, ctl.plan_chunk().cloned()));
@@ -213,6 +217,62 @@ fn spread_frames_decode_to_the_fixed_chunks_within_their_ticks_under_the_cap() {
 }
 
 #[test]
+fn weighted_decode_units_take_a_smaller_share_of_their_ticks() {
+    // Counted at 3, a top-k decode unit takes three units of a tick's share: every tick of the
+    // spread costs at most its share of the frame's weighted units (plus the last unit's
+    // overshoot), where counted alike a tick of decode units would cost up to 3x a tick of
+    // confidence units.
+    let (period, budget, cap, w) = (50u64, 12u32, 8u8, 3u32);
+    let n = 6;
+    let unit = UnitSize::default();
+    let fixed = run(
+        config(Pace::Fixed, cap, unit),
+        &mut frames(&spec(), n),
+        period,
+        300,
+    );
+    let alike = run(
+        config(spread(budget, 1), cap, unit),
+        &mut frames(&spec(), n),
+        period,
+        300,
+    );
+    let cfg = config(weighted(budget, 1, w as u8), cap, unit);
+    let spread = run(cfg, &mut frames(&spec(), n), period, 300);
+    let chunks = |r: &Run| r.accepted.iter().map(|a| a.1.clone()).collect::<Vec<_>>();
+    assert_eq!(chunks(&spread).len(), n);
+    assert_eq!(
+        chunks(&spread),
+        chunks(&fixed),
+        "the same chunks, bit for bit"
+    );
+    assert_eq!(spread.late, 0);
+    let cost = |r: &Run, t: usize| r.topk[t] * w + (r.units[t] - r.topk[t]);
+    let frame = |i: usize| i * period as usize..i * period as usize + budget as usize;
+    let (units, topk): (u32, u32) = (
+        spread.units[frame(1)].iter().sum(),
+        spread.topk[frame(1)].iter().sum(),
+    );
+    assert!(
+        topk > 0 && topk < units,
+        "{units} units, {topk} of the top-k"
+    );
+    let share = (topk * w + units - topk).div_ceil(budget - 1);
+    for i in 1..n {
+        let worst = frame(i).map(|t| cost(&spread, t)).max().unwrap();
+        assert!(worst < share + w, "frame {i}: cost {worst}, share {share}");
+        let (at, _) = spread.accepted[i];
+        assert!(
+            at <= (i * period as usize + budget as usize - 2) as u64,
+            "frame {i}: {at}"
+        );
+        // Counted alike, some tick costs more than the weighted spread's worst.
+        let alike_worst = frame(i).map(|t| cost(&alike, t)).max().unwrap();
+        assert!(alike_worst > worst, "frame {i}: {alike_worst} vs {worst}");
+    }
+}
+
+#[test]
 fn a_frame_the_count_underestimates_catches_up_at_the_cap() {
     // Frame 2's slots each hold ten spikes in ten chunks of 256 logits, falling in height: its
     // top-k visits all ten (frame 1's blob, one or two), more units than frame 1 took; past
@@ -300,6 +360,15 @@ fn a_spread_over_no_ticks_or_without_units_is_a_config_error() {
                 value: 5.0,
             },
         ),
+        (weighted(10, 1, 0), 4, field("pace.decode_weight")),
+        (
+            weighted(10, 1, 5),
+            4,
+            Error::Config {
+                field: "pace.decode_weight",
+                value: 5.0,
+            },
+        ),
     ] {
         let cfg = config(pace, cap, UnitSize::default());
         assert_eq!(cfg.validate(), Err(want));
@@ -313,5 +382,13 @@ fn a_spread_over_no_ticks_or_without_units_is_a_config_error() {
 }
 
 fn spread(ticks: u32, min_units: u8) -> Pace {
-    Pace::Spread { ticks, min_units }
+    weighted(ticks, min_units, 1)
+}
+
+fn weighted(ticks: u32, min_units: u8, decode_weight: u8) -> Pace {
+    Pace::Spread {
+        ticks,
+        min_units,
+        decode_weight,
+    }
 }
