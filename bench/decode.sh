@@ -23,7 +23,7 @@
 #    orderings within 3x of random (the top-k decoder, and the mode-seeking and chain decoders
 #    beside topk:64:1.0), numpy at least 10x slower on the random logits.
 #
-# About 4 minutes once built and installed (the first run builds in release and installs both
+# About 7 minutes once built and installed (the first run builds in release and installs both
 # venvs).
 #
 # Environment: BENCH_CPU (core to pin to, default 1), BENCH_ARGS (extra Criterion arguments,
