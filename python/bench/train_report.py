@@ -18,9 +18,6 @@ import sys
 
 TRAINER = "published"
 TRAINER_BF16 = "published bf16"
-# The peak each side's share is of: its products' precision.
-PEAK = {TRAINER: "peak f32", TRAINER_BF16: "peak bf16", "torch f32": "peak f32",
-        "torch bf16": "peak bf16", "torch f32 1t": "peak f32"}
 # PyTorch on one thread: a reference, not a target (what a user who sets
 # torch.set_num_threads(1) under load gets); neither its speed nor its RSS is checked.
 REFERENCE = "torch f32 1t"
@@ -69,7 +66,8 @@ def main() -> None:
             step, rss, params, n = med[k]
             up = "" if k in ours else f"{step / mine[0]:.2f}x ({SIDES[peer]})"
             ratio = "" if k in ours else f"{mine[1] / rss:.2f}"
-            of = peak.get(PEAK[k])
+            # The peak of the side's products' precision, named in the side's name.
+            of = peak.get("peak bf16" if "bf16" in k else "peak f32")
             share = f"{100 * gflop / step / of:.0f} %" if of else "-"
             print(f"| {load} | {name} ({n} rounds) | {params} | {step:.3f} | {share} | {rss:.0f} "
                   f"| {up} | {ratio} |")

@@ -133,6 +133,15 @@ pub struct Controller<'a, 'f, const K: usize = 16, const M: usize = 256, Kr = Po
     stats: Stats,
 }
 
+/// What a unit of `kind` counts as in the budget of `pace`: a top-k decode unit as
+/// [`Pace::Spread`]'s `decode_weight`, any other unit (or any unit of [`Pace::Fixed`]) as 1.
+fn unit_weight(pace: Pace, kind: UnitKind) -> u32 {
+    match (pace, kind) {
+        (Pace::Spread { decode_weight, .. }, UnitKind::Decode) => u32::from(decode_weight),
+        _ => 1,
+    }
+}
+
 /// Where [`Controller`] keeps the unit count of a frame with `payload`.
 fn payload_index(payload: Payload) -> usize {
     match payload {
@@ -433,7 +442,7 @@ impl<'a, 'f, const K: usize, const M: usize, Kr: Kernels> Controller<'a, 'f, K, 
     }
 
     /// The decode units the pending job may run at `now` ([`Pace`]; with [`Pace::Spread`] in
-    /// the units of [`Controller::unit_weight`]).
+    /// the units of [`unit_weight`]).
     fn tick_budget(&self, now: u64) -> u32 {
         let cap = u32::from(self.cfg.units_per_tick);
         let (
@@ -459,15 +468,6 @@ impl<'a, 'f, const K: usize, const M: usize, Kr: Kernels> Controller<'a, 'f, K, 
         share.max(u32::from(min_units)).min(cap)
     }
 
-    /// What the next unit of `job` counts as in the budget: a top-k decode unit as
-    /// [`Pace::Spread`]'s `decode_weight`, any other unit (or any unit of [`Pace::Fixed`]) as 1.
-    fn unit_weight(&self, job: &Job<'_>) -> u32 {
-        match (self.cfg.pace, job.next_kind()) {
-            (Pace::Spread { decode_weight, .. }, UnitKind::Decode) => u32::from(decode_weight),
-            _ => 1,
-        }
-    }
-
     /// Spends the tick's decode budget on the pending job.
     fn work_units<L: Link<'f>>(
         &mut self,
@@ -479,10 +479,9 @@ impl<'a, 'f, const K: usize, const M: usize, Kr: Kernels> Controller<'a, 'f, K, 
         let budget = self.tick_budget(now);
         let mut spent = 0u32;
         while spent < budget {
-            let Some(weight) = self.job.as_ref().map(|j| self.unit_weight(j)) else {
-                break;
-            };
             let Some(job) = self.job.as_mut() else { break };
+            let kind = job.next_kind();
+            let weight = unit_weight(self.cfg.pace, kind);
             let carries = matches!(self.decoder, Decoder::Chain(c) if c.carry != Carry::Off);
             let anchor = if carries && job.chooses_next() {
                 self.plan
@@ -504,7 +503,7 @@ impl<'a, 'f, const K: usize, const M: usize, Kr: Kernels> Controller<'a, 'f, K, 
                 kernels: &self.kernels,
             };
             self.stats.decode_units += 1;
-            if job.next_kind() == UnitKind::Decode {
+            if kind == UnitKind::Decode {
                 self.stats.topk_units += 1;
             }
             spent = spent.saturating_add(weight);
