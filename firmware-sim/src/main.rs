@@ -84,6 +84,11 @@ struct Args {
     /// Real time: busy-wait this many microseconds before each deadline.
     #[arg(long, default_value_t = 200)]
     spin_us: u64,
+    /// Real time: a tick starts no decode unit after this many microseconds (one unit a tick
+    /// runs whatever the clock says; the pace owes the rest to the next ticks); 0: the pace's
+    /// units whatever they cost.
+    #[arg(long, default_value_t = 12)]
+    tick_budget_us: u64,
     /// Real time: the control thread's SCHED_FIFO priority (1-99), on a CPU of its own with the
     /// process's memory locked, as a robot's control loop runs; 0: the normal scheduler. What
     /// the system refuses is reported, and the loop runs anyway.
@@ -261,6 +266,7 @@ fn run(a: &Args) -> Result<(), SimError> {
         Clock::RealTime {
             spin: Duration::from_micros(a.spin_us),
             fifo_priority: (a.rt_priority > 0).then_some(a.rt_priority),
+            tick_budget: (a.tick_budget_us > 0).then(|| Duration::from_micros(a.tick_budget_us)),
         }
     };
     let setup = Setup {
@@ -296,6 +302,7 @@ fn run(a: &Args) -> Result<(), SimError> {
         "spread_ticks": a.spread_ticks,
         "spread_min_units": a.spread_min_units,
         "decode_weight": a.decode_weight,
+        "tick_budget_us": (!a.mock_clock && a.tick_budget_us > 0).then_some(a.tick_budget_us),
         "unit": {
             "forward_macs": config.unit.forward_macs,
             "decode_bins": config.unit.decode_bins,
@@ -338,8 +345,8 @@ fn run(a: &Args) -> Result<(), SimError> {
     let u = &report.tick_units;
     let s = &rec.stats;
     println!(
-        "decode units per tick p50 {}, p99 {}, max {}; {} frames superseded, {} decoded late; chunks accepted at age mean {:.1}, max {} ticks",
-        u.p50, u.p99, u.max, s.superseded, s.late_decodes, report.accepted_age.0, report.accepted_age.1
+        "decode units per tick p50 {}, p99 {}, max {} ({} ticks cut short by the tick budget); {} frames superseded, {} decoded late; chunks accepted at age mean {:.1}, max {} ticks",
+        u.p50, u.p99, u.max, s.time_cuts, s.superseded, s.late_decodes, report.accepted_age.0, report.accepted_age.1
     );
     println!(
         "tracking error mean {:.4}, max {:.4}; {} safety events {:?}; trajectory hash {}",

@@ -258,6 +258,7 @@ impl Report {
                 "decode_units": s.decode_units,
                 "topk_units": s.topk_units,
                 "late_decodes": s.late_decodes,
+                "time_cuts": s.time_cuts,
                 "holds": s.holds,
                 "slowed_steps": s.slowed_steps,
                 "velocity_clip_ticks": s.velocity_clips,

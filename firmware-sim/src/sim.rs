@@ -39,6 +39,9 @@ pub enum Clock {
         /// Run the control thread at this `SCHED_FIFO` priority on a CPU of its own, the
         /// process's memory locked ([`crate::realtime`]); `None`: the normal scheduler.
         fifo_priority: Option<u8>,
+        /// A tick starts no decode unit after this long ([`Controller::tick_until`]); `None`:
+        /// the pace's units whatever they cost.
+        tick_budget: Option<Duration>,
     },
     /// Tick counter, policy inline, output delivered `latency` ticks after the observation.
     Mock {
@@ -327,18 +330,22 @@ fn ns(d: Duration) -> u32 {
     u32::try_from(d.as_nanos()).unwrap_or(u32::MAX)
 }
 
-/// One tick at `now`: the controller's (timed), the plant stepped to its setpoint, the tick
-/// recorded.
+/// One tick at `now`: the controller's (timed, its decode units stopped after `budget`), the
+/// plant stepped to its setpoint, the tick recorded.
 fn tick<'f, L: Link<'f>>(
     ctl: &mut Controller<'_, 'f, 16, 256, Dispatch>,
     link: &mut L,
     plant: &mut Plant,
     rec: &mut Recorder,
     now: u64,
+    budget: Option<Duration>,
 ) -> Output {
     let units = ctl.stats().decode_units;
     let t0 = Instant::now();
-    let o = ctl.tick(now, link);
+    let o = match budget {
+        Some(b) => ctl.tick_until(now, link, || t0.elapsed() >= b),
+        None => ctl.tick(now, link),
+    };
     let dt = ns(t0.elapsed());
     plant.step(&o.setpoint, o.gripper);
     let units = ctl.stats().decode_units - units;
@@ -409,7 +416,7 @@ pub fn run(
                         sender.deliver(msg);
                     }
                 }
-                tick(&mut ctl, &mut link, &mut plant, &mut rec, now);
+                tick(&mut ctl, &mut link, &mut plant, &mut rec, now, None);
             }
             rec.rec.allocations_process = allocations() - a0;
             rec.rec.allocations_in_loop = thread_allocations() - t0;
@@ -418,6 +425,7 @@ pub fn run(
         Clock::RealTime {
             spin,
             fifo_priority,
+            tick_budget,
         } => {
             let shared = Shared {
                 tick: AtomicU64::new(0),
@@ -477,7 +485,7 @@ pub fn run(
                         wait_until(deadline, spin);
                         let late = Instant::now().saturating_duration_since(deadline);
                         shared.publish(k, &plant.pose);
-                        let o = tick(&mut ctl, &mut link, &mut plant, &mut rec, k);
+                        let o = tick(&mut ctl, &mut link, &mut plant, &mut rec, k, tick_budget);
                         if rec.rec.wake_late_ns.len() < rec.rec.wake_late_ns.capacity() {
                             rec.rec.wake_late_ns.push(ns(late));
                         }

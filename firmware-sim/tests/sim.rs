@@ -251,6 +251,7 @@ fn the_loop_does_not_allocate() {
             Clock::RealTime {
                 spin,
                 fifo_priority,
+                tick_budget: None,
             },
             Input::Decoded,
             1,
@@ -278,6 +279,44 @@ fn the_loop_does_not_allocate() {
             (Some(_), None) => panic!("a real-time loop without its scheduling"),
         }
     }
+}
+
+#[test]
+fn a_tick_budget_bounds_the_units_a_real_time_tick_runs() {
+    // A budget spent before the first unit: every tick runs one unit at most, and a 16x16x8
+    // frame (about 70 units) is still decoded before the next one arrives.
+    let spec = synthetic_spec([16, 16, 8], 8).unwrap();
+    let timed = |tick_budget| {
+        let source = Source::Synthetic {
+            rng: synth::Rng::new(4),
+            goal_ticks: 1000,
+        };
+        let setup = Setup {
+            ticks: 1000,
+            policy_hz: 10.0,
+            input: Input::Logits,
+            clock: Clock::RealTime {
+                spin: std::time::Duration::from_micros(100),
+                fifo_priority: None,
+                tick_budget,
+            },
+            faults: Faults::default(),
+            config: Config::default(),
+            kernels: Dispatch::detect(),
+        };
+        sim::run(&setup, SimPolicy::new(source, spec.clone()), None).unwrap()
+    };
+    let cut = timed(Some(std::time::Duration::ZERO));
+    assert!(cut.tick_units.iter().all(|&u| u <= 1));
+    assert!(
+        cut.stats.time_cuts > 0 && cut.stats.accepted > 0,
+        "{:?}",
+        cut.stats
+    );
+    assert_eq!(cut.allocations_in_loop, 0);
+    let free = timed(None);
+    assert_eq!(free.stats.time_cuts, 0);
+    assert!(free.tick_units.iter().any(|&u| u > 1));
 }
 
 #[test]
@@ -322,8 +361,10 @@ fn command_line_writes_the_report_and_figures() {
         assert!(r["tick_us"][p].as_f64().unwrap() > 0.0, "tick_us.{p}");
     }
     assert_eq!(r["allocations_in_loop"].as_u64(), Some(0));
-    // The default pace: spread, at most 32 units a tick.
+    // The default pace: spread, at most 32 units a tick, no decode unit started after 12 us.
     assert_eq!(r["run"]["spread_ticks"].as_u64(), Some(80));
+    assert_eq!(r["run"]["tick_budget_us"].as_u64(), Some(12));
+    assert!(r["controller"]["time_cuts"].is_u64());
     assert!(
         r["tick_units"]["max"].as_u64().unwrap() <= 32,
         "{}",

@@ -7,7 +7,8 @@
 //!   of velocity within `max_acc` per tick, on every axis ([`crate::limits`]);
 //! - a refused input never disturbs the plan in force; it is reported as an [`Event`];
 //! - no allocation, no panic, at most [`MAX_RECV`] messages and
-//!   [`Config::units_per_tick`] decode units per tick (fewer with [`Pace::Spread`]).
+//!   [`Config::units_per_tick`] decode units per tick (fewer with [`Pace::Spread`] or a clock
+//!   out of time).
 
 use actionmap_core::kernels::{Kernels, Portable};
 use actionmap_core::spec::HeadKind;
@@ -81,6 +82,8 @@ pub struct Stats {
     pub topk_units: u64,
     /// Frames decoded after their [`Pace::Spread`] ticks had passed.
     pub late_decodes: u64,
+    /// Ticks whose decode units [`Controller::tick_until`]'s clock cut short of the pace's.
+    pub time_cuts: u64,
     /// Holds entered.
     pub holds: u64,
     /// Steps run slower for low confidence.
@@ -333,11 +336,24 @@ impl<'a, 'f, const K: usize, const M: usize, Kr: Kernels> Controller<'a, 'f, K, 
     /// Runs the tick `now` (ticks must increase by one per call for the rate limits to hold in
     /// real time; the controller itself only compares them).
     pub fn tick<L: Link<'f>>(&mut self, now: u64, link: &mut L) -> Output {
+        self.tick_until(now, link, || false)
+    }
+
+    /// [`Controller::tick`], its decode units also stopped once `out_of_time()` is true: it is
+    /// asked before every unit but the first, so a pending frame still runs one unit a tick,
+    /// and the pace hands the units left to the next ticks. A clock bounds a tick's cost where
+    /// a unit's cost varies (a host's caches), which a count of units cannot.
+    pub fn tick_until<L: Link<'f>>(
+        &mut self,
+        now: u64,
+        link: &mut L,
+        out_of_time: impl FnMut() -> bool,
+    ) -> Output {
         let mut events = heapless::Vec::new();
         let mut accepted = None;
         self.stats.ticks += 1;
         self.receive(now, link, &mut events, &mut accepted);
-        self.work_units(now, link, &mut events, &mut accepted);
+        self.work_units(now, link, &mut events, &mut accepted, out_of_time);
         if self.mode == Mode::Tracking && self.watchdog.expired(now) {
             self.hold(HoldReason::Watchdog, &mut events);
         }
@@ -475,11 +491,16 @@ impl<'a, 'f, const K: usize, const M: usize, Kr: Kernels> Controller<'a, 'f, K, 
         link: &mut L,
         events: &mut heapless::Vec<Event, MAX_EVENTS>,
         accepted: &mut Option<u32>,
+        mut out_of_time: impl FnMut() -> bool,
     ) {
         let budget = self.tick_budget(now);
         let mut spent = 0u32;
         while spent < budget {
             let Some(job) = self.job.as_mut() else { break };
+            if spent > 0 && out_of_time() {
+                self.stats.time_cuts += 1;
+                break;
+            }
             let kind = job.next_kind();
             let weight = unit_weight(self.cfg.pace, kind);
             let carries = matches!(self.decoder, Decoder::Chain(c) if c.carry != Carry::Off);

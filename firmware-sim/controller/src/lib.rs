@@ -10,7 +10,9 @@
 //!    a slot's forward pass, of a branch's top-k decode or of its confidence (sizes in
 //!    [`Config::unit`]), or a chain's choice; [`Config::units_per_tick`] of them, or with
 //!    [`Pace::Spread`] the frame's units spread evenly over the ticks until it is due (a
-//!    top-k unit counted as several, by its cost), [`Config::units_per_tick`] at most,
+//!    top-k unit counted as several, by its cost), [`Config::units_per_tick`] at most; with
+//!    [`Controller::tick_until`], none started (but the first) once a clock says the tick's
+//!    time is spent,
 //! 3. checks the newest chunk ([`chunk`]: finite, in range, fresh, in order) and makes it the
 //!    plan, skipping the steps its age already covers ([`interp`]),
 //! 4. advances the reference along the plan's per-step deltas at the policy's control rate,

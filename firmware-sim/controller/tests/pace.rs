@@ -69,15 +69,25 @@ struct Run {
     topk: Vec<u32>,
     accepted: Vec<(u64, Option<Chunk>)>,
     late: u64,
+    /// Ticks the clock cut short.
+    cuts: u64,
 }
 
 /// Sends frame `i` at tick `i * period` (its observation tick) and runs `ticks` ticks.
 fn run(cfg: Config, data: &mut [Vec<f32>], period: u64, ticks: u64) -> Run {
-    run_on(spec(), cfg, data, period, ticks)
+    run_on(spec(), cfg, data, period, ticks, None)
 }
 
-/// [`run`] on frames of `spec`.
-fn run_on(spec: HeadSpec, cfg: Config, data: &mut [Vec<f32>], period: u64, ticks: u64) -> Run {
+/// [`run`] on frames of `spec`; with `clock`, [`Controller::tick_until`] under a clock that runs
+/// out after that many units of a tick.
+fn run_on(
+    spec: HeadSpec,
+    cfg: Config,
+    data: &mut [Vec<f32>],
+    period: u64,
+    ticks: u64,
+    clock: Option<u32>,
+) -> Run {
     let mut inbox = Queue::<Msg<'_>, 4>::new();
     let mut returns = Queue::<&mut [f32], 4>::new();
     let (mut tx, rx) = inbox.split();
@@ -90,6 +100,7 @@ fn run_on(spec: HeadSpec, cfg: Config, data: &mut [Vec<f32>], period: u64, ticks
         topk: Vec::new(),
         accepted: Vec::new(),
         late: 0,
+        cuts: 0,
     };
     for now in 0..ticks {
         if now % period == 0 {
@@ -104,7 +115,16 @@ fn run_on(spec: HeadSpec, cfg: Config, data: &mut [Vec<f32>], period: u64, ticks
             }
         }
         let (before, topk) = (ctl.stats().decode_units, ctl.stats().topk_units);
-        let out = ctl.tick(now, &mut link);
+        let out = match clock {
+            Some(units) => {
+                let mut ran = 0;
+                ctl.tick_until(now, &mut link, || {
+                    ran += 1;
+                    ran >= units
+                })
+            }
+            None => ctl.tick(now, &mut link),
+        };
         // A frame superseded or refused would mean the pace lost it (low confidence is the
         // flat frame's own).
         for e in &out.events {
@@ -122,6 +142,7 @@ fn run_on(spec: HeadSpec, cfg: Config, data: &mut [Vec<f32>], period: u64, ticks
         while free.dequeue().is_some() {}
     }
     run.late = ctl.stats().late_decodes;
+    run.cuts = ctl.stats().time_cuts;
     run
 }
 
@@ -273,6 +294,50 @@ fn weighted_decode_units_take_a_smaller_share_of_their_ticks() {
 }
 
 #[test]
+fn a_clock_out_of_time_stops_a_ticks_units_and_the_frame_decodes_later_to_the_same_chunk() {
+    let (period, budget, cap) = (50u64, 12u32, 8u8);
+    let n = 6;
+    let cfg = config(spread(budget, 1), cap, UnitSize::default());
+    let free = run(cfg, &mut frames(&spec(), n), period, period * n as u64);
+    assert_eq!(free.cuts, 0);
+    for units in [1, 2] {
+        let timed = run_on(
+            spec(),
+            cfg,
+            &mut frames(&spec(), n),
+            period,
+            period * n as u64,
+            Some(units),
+        );
+        let chunks = |r: &Run| r.accepted.iter().map(|a| a.1.clone()).collect::<Vec<_>>();
+        assert_eq!(chunks(&timed).len(), n, "{units}");
+        assert_eq!(
+            chunks(&timed),
+            chunks(&free),
+            "the same chunks, bit for bit"
+        );
+        // At most `units` units a tick, at least one while a frame is pending: each frame is
+        // decoded, after its spread (late) but before the next one arrives.
+        assert!(timed.units.iter().all(|&u| u <= units), "{units}");
+        let cut = free.units.iter().filter(|&&u| u > units).count() as u64;
+        assert!(
+            timed.cuts >= cut && cut > 0,
+            "{units}: {} {cut}",
+            timed.cuts
+        );
+        assert_eq!(timed.late, n as u64, "{units}");
+        for (i, ((tf, _), (tt, _))) in free.accepted.iter().zip(&timed.accepted).enumerate() {
+            assert!(
+                tf < tt && *tt < (i as u64 + 1) * period,
+                "frame {i}: {tf} {tt}"
+            );
+        }
+        let total = |r: &Run| r.units.iter().sum::<u32>();
+        assert_eq!(total(&timed), total(&free), "{units}: the same work");
+    }
+}
+
+#[test]
 fn a_frame_the_count_underestimates_catches_up_at_the_cap() {
     // Frame 2's slots each hold ten spikes in ten chunks of 256 logits, falling in height: its
     // top-k visits all ten (frame 1's blob, one or two), more units than frame 1 took; past
@@ -289,7 +354,7 @@ fn a_frame_the_count_underestimates_catches_up_at_the_cap() {
         }
     }
     let cfg = config(spread(budget, 1), cap, UnitSize::default());
-    let spread = run_on(spec, cfg, &mut data, period, 2 * period);
+    let spread = run_on(spec, cfg, &mut data, period, 2 * period, None);
     let first: u32 = spread.units[..period as usize].iter().sum();
     let second = &spread.units[period as usize..];
     assert!(second.iter().sum::<u32>() > first, "{first} {second:?}");
@@ -311,7 +376,14 @@ fn the_host_unit_sizes_decode_the_chunks_of_the_m7_ones() {
     };
     let chunks = |unit| {
         let cfg = config(spread(60, 1), 32, unit);
-        let r = run_on(spec_of([32, 32, 16]), cfg, &mut frames(&spec, 3), 100, 300);
+        let r = run_on(
+            spec_of([32, 32, 16]),
+            cfg,
+            &mut frames(&spec, 3),
+            100,
+            300,
+            None,
+        );
         let units: u32 = r.units.iter().sum();
         (
             r.accepted.into_iter().map(|(_, c)| c).collect::<Vec<_>>(),
