@@ -341,8 +341,10 @@ impl<'a, 'f, const K: usize, const M: usize, Kr: Kernels> Controller<'a, 'f, K, 
 
     /// [`Controller::tick`], its decode units also stopped once `out_of_time()` is true: it is
     /// asked before every unit but the first, so a pending frame still runs one unit a tick,
-    /// and the pace hands the units left to the next ticks. A clock bounds a tick's cost where
-    /// a unit's cost varies (a host's caches), which a count of units cannot.
+    /// and the pace hands the units left to the next ticks; from a [`Pace::Spread`]'s reserve
+    /// tick on, a frame still pending runs at the cap unasked, so that the clock delays a frame
+    /// but never loses it. A clock bounds a tick's cost where a unit's cost varies (a host's
+    /// caches), which a count of units cannot.
     pub fn tick_until<L: Link<'f>>(
         &mut self,
         now: u64,
@@ -484,6 +486,13 @@ impl<'a, 'f, const K: usize, const M: usize, Kr: Kernels> Controller<'a, 'f, K, 
         share.max(u32::from(min_units)).min(cap)
     }
 
+    /// The pending job has reached its [`Pace::Spread`]'s reserve tick: it runs at the cap,
+    /// whatever the clock says, so that the clock never costs a frame.
+    fn in_reserve(&self, now: u64) -> bool {
+        let elapsed = now.saturating_sub(self.job_start).saturating_add(1);
+        matches!(self.cfg.pace, Pace::Spread { ticks, .. } if elapsed >= u64::from(ticks))
+    }
+
     /// Spends the tick's decode budget on the pending job.
     fn work_units<L: Link<'f>>(
         &mut self,
@@ -494,10 +503,11 @@ impl<'a, 'f, const K: usize, const M: usize, Kr: Kernels> Controller<'a, 'f, K, 
         mut out_of_time: impl FnMut() -> bool,
     ) {
         let budget = self.tick_budget(now);
+        let timed = !self.in_reserve(now);
         let mut spent = 0u32;
         while spent < budget {
             let Some(job) = self.job.as_mut() else { break };
-            if spent > 0 && out_of_time() {
+            if spent > 0 && timed && out_of_time() {
                 self.stats.time_cuts += 1;
                 break;
             }

@@ -294,7 +294,7 @@ fn weighted_decode_units_take_a_smaller_share_of_their_ticks() {
 }
 
 #[test]
-fn a_clock_out_of_time_stops_a_ticks_units_and_the_frame_decodes_later_to_the_same_chunk() {
+fn a_clock_out_of_time_stops_a_ticks_units_until_the_reserve_tick_and_loses_no_frame() {
     let (period, budget, cap) = (50u64, 12u32, 8u8);
     let n = 6;
     let cfg = config(spread(budget, 1), cap, UnitSize::default());
@@ -316,19 +316,23 @@ fn a_clock_out_of_time_stops_a_ticks_units_and_the_frame_decodes_later_to_the_sa
             chunks(&free),
             "the same chunks, bit for bit"
         );
-        // At most `units` units a tick, at least one while a frame is pending: each frame is
-        // decoded, after its spread (late) but before the next one arrives.
-        assert!(timed.units.iter().all(|&u| u <= units), "{units}");
-        let cut = free.units.iter().filter(|&&u| u > units).count() as u64;
-        assert!(
-            timed.cuts >= cut && cut > 0,
-            "{units}: {} {cut}",
-            timed.cuts
-        );
+        // Before its reserve tick a frame runs at most `units` units a tick, at least one;
+        // from it on, the cap, unasked: each frame is decoded late, but long before the next
+        // one arrives.
+        for (t, &u) in timed.units.iter().enumerate() {
+            let since = t as u64 % period;
+            if since + 1 < u64::from(budget) {
+                assert!((1..=units).contains(&u), "{units}: tick {t} ran {u}");
+            } else {
+                assert!(u <= u32::from(cap), "{units}: tick {t} ran {u}");
+            }
+        }
+        assert!(timed.cuts > 0, "{units}");
         assert_eq!(timed.late, n as u64, "{units}");
         for (i, ((tf, _), (tt, _))) in free.accepted.iter().zip(&timed.accepted).enumerate() {
+            let arrival = i as u64 * period;
             assert!(
-                tf < tt && *tt < (i as u64 + 1) * period,
+                tf < tt && *tt < arrival + 2 * u64::from(budget),
                 "frame {i}: {tf} {tt}"
             );
         }
