@@ -3,8 +3,8 @@
 #
 # Runs the simulator in real time (`firmware-sim --seconds 10 --json`, SCHED_FIFO where
 # granted) TICK_ROUNDS times on each side, alternated (ABBA, so that the machine's drift
-# falls on both): the default, whose ticks start no decode unit after 12 us
-# (`--tick-budget-us 12`), and the unit-count pace alone (`--tick-budget-us 0`), the reference
+# falls on both): the default, whose ticks start no decode unit after the default budget
+# (`--tick-budget-us`, 12 us), and the unit-count pace alone (`--tick-budget-us 0`), the reference
 # it is measured against. Prints a Markdown table of each side's runs and medians and the
 # paired ratios (python/bench/tick_report.py), and exits non-zero when the default misses a
 # target on its median over the rounds: tick compute p99 <= 20 us; or in any of its runs: a
@@ -28,18 +28,18 @@ rm -f "$out"/*.json
 cargo build --release --quiet -p firmware-sim
 sim="${CARGO_TARGET_DIR:-$root/target}/release/firmware-sim"
 
-side() { # side NAME BUDGET ROUND
-    echo "== round $3: $1" >&2
-    "$sim" --seconds "$seconds" --tick-budget-us "$2" ${extra[@]+"${extra[@]}"} \
-        --json "$out/$1.$3.json" >/dev/null
+side() { # side NAME ROUND [ARGS...]: the default side runs the simulator's own defaults
+    echo "== round $2: $1" >&2
+    "$sim" --seconds "$seconds" "${@:3}" ${extra[@]+"${extra[@]}"} \
+        --json "$out/$1.$2.json" >/dev/null
 }
 for ((r = 1; r <= rounds; r++)); do
     if ((r % 2)); then
-        side budget 12 "$r"
-        side units 0 "$r"
+        side budget "$r"
+        side units "$r" --tick-budget-us 0
     else
-        side units 0 "$r"
-        side budget 12 "$r"
+        side units "$r" --tick-budget-us 0
+        side budget "$r"
     fi
 done
 python3 python/bench/tick_report.py "$out" "$rounds"

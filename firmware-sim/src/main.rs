@@ -302,7 +302,10 @@ fn run(a: &Args) -> Result<(), SimError> {
         "spread_ticks": a.spread_ticks,
         "spread_min_units": a.spread_min_units,
         "decode_weight": a.decode_weight,
-        "tick_budget_us": (!a.mock_clock && a.tick_budget_us > 0).then_some(a.tick_budget_us),
+        "tick_budget_us": match setup.clock {
+            Clock::RealTime { tick_budget, .. } => tick_budget.map(|b| b.as_micros() as u64),
+            Clock::Mock { .. } => None,
+        },
         "unit": {
             "forward_macs": config.unit.forward_macs,
             "decode_bins": config.unit.decode_bins,

@@ -10,14 +10,19 @@ import sys
 from pathlib import Path
 
 P99_BUDGET_US = 20.0
-SIDES = {
-    "budget": "default: no unit started after 12 us (`--tick-budget-us 12`)",
-    "units": "the unit-count pace alone (`--tick-budget-us 0`)",
-}
+SIDES = ("budget", "units")
 
 
 def load(folder: Path, side: str, rounds: int) -> list[dict]:
     return [json.loads((folder / f"{side}.{r}.json").read_text()) for r in range(1, rounds + 1)]
+
+
+def name(side: str, runs: list[dict]) -> str:
+    """The side's label, its budget read from its reports."""
+    if side == "units":
+        return "the unit-count pace alone (`--tick-budget-us 0`)"
+    us = runs[0]["run"]["tick_budget_us"]
+    return f"default: no unit started after {us} us (`--tick-budget-us {us}`)"
 
 
 def row(name: str, runs: list[dict]) -> str:
@@ -49,8 +54,8 @@ def main() -> int:
         "| allocations |"
     )
     print("|---|---|---:|---:|---:|---|---:|---:|---:|---:|---:|")
-    for side, name in SIDES.items():
-        print(row(name, runs[side]))
+    for side in SIDES:
+        print(row(name(side, runs[side]), runs[side]))
     ratios = [
         b["tick_us"]["p99"] / u["tick_us"]["p99"] for b, u in zip(runs["budget"], runs["units"])
     ]

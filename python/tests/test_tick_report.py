@@ -12,6 +12,7 @@ REPORT = Path(__file__).resolve().parents[1] / "bench" / "tick_report.py"
 
 def report(p99: float, superseded: int = 0, allocations: int = 0) -> dict:
     return {
+        "run": {"tick_budget_us": 12},
         "tick_us": {"p50": 5.0, "p99": p99, "max": 40.0},
         "deadline_misses": 0,
         "controller": {"superseded": superseded, "late_decodes": 2, "time_cuts": 900},

@@ -476,7 +476,7 @@ impl<'a, 'f, const K: usize, const M: usize, Kr: Kernels> Controller<'a, 'f, K, 
         let expected = expected.copied().unwrap_or(0);
         // The ticks left in the budget, this one included, but the last: kept for the units
         // the count misses.
-        let left = u64::from(ticks).saturating_sub(now.saturating_sub(self.job_start));
+        let left = u64::from(ticks).saturating_sub(self.job_age(now));
         let remaining = u64::from(expected.saturating_sub(self.job_units));
         if left == 0 || remaining == 0 {
             return cap;
@@ -489,8 +489,13 @@ impl<'a, 'f, const K: usize, const M: usize, Kr: Kernels> Controller<'a, 'f, K, 
     /// The pending job has reached its [`Pace::Spread`]'s reserve tick: it runs at the cap,
     /// whatever the clock says, so that the clock never costs a frame.
     fn in_reserve(&self, now: u64) -> bool {
-        let elapsed = now.saturating_sub(self.job_start).saturating_add(1);
+        let elapsed = self.job_age(now).saturating_add(1);
         matches!(self.cfg.pace, Pace::Spread { ticks, .. } if elapsed >= u64::from(ticks))
+    }
+
+    /// Ticks since the pending job arrived (0 in its first tick).
+    fn job_age(&self, now: u64) -> u64 {
+        now.saturating_sub(self.job_start)
     }
 
     /// Spends the tick's decode budget on the pending job.
@@ -553,7 +558,7 @@ impl<'a, 'f, const K: usize, const M: usize, Kr: Kernels> Controller<'a, 'f, K, 
                         *n = self.job_units;
                     }
                     if let Pace::Spread { ticks, .. } = self.cfg.pace {
-                        if now.saturating_sub(self.job_start) >= u64::from(ticks) {
+                        if self.job_age(now) >= u64::from(ticks) {
                             self.stats.late_decodes += 1;
                         }
                     }
