@@ -4,14 +4,22 @@
 #   python_venv      the Python package's: target/python-venv from python/requirements.txt
 #                    (pinned: torch, transformers, lerobot, maturin); sets PY_VENV.
 #   python_package   builds and installs ./python into it (maturin, abi3 wheel in target/).
-# torch from PyPI is the CUDA build, several GB: the cold install takes minutes.
+# torch from PyPI is the CUDA build, about 8 GB installed: the cold install takes minutes.
 # Environment: PYTHON (interpreter for the venv, default python3.11).
 pinned_venv() {
     local dir=$1 req=$2
     if [[ ! -x $dir/bin/python ]] || ! cmp -s "$req" "$dir/requirements.txt"; then
         rm -rf "$dir"
         "${PYTHON:-python3.11}" -m venv "$dir"
-        "$dir/bin/pip" install -q --disable-pip-version-check -r "$req"
+        # Each requirements file pins its whole resolved set, so --no-deps installs exactly it.
+        # No cache, and the CUDA build's big wheels (torch, nvidia-*: 4 GB) one pip call each:
+        # otherwise all of them sit on disk twice, in the cache and in pip's temp folder,
+        # beside the 8 GB they unpack to, and a CI disk with 11 GB free runs out.
+        local pin
+        for pin in $(grep -E '^(torch|nvidia-[a-z0-9-]+)==' "$req"); do
+            "$dir/bin/pip" install -q --disable-pip-version-check --no-cache-dir --no-deps "$pin"
+        done
+        "$dir/bin/pip" install -q --disable-pip-version-check --no-cache-dir --no-deps -r "$req"
         cp "$req" "$dir/requirements.txt"
     else
         echo "cached: $dir matches $req"
