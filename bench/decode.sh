@@ -9,7 +9,7 @@
 #    read-once floor (the chunk-maxima pass alone);
 # 3. times the numpy path (bench/decode_numpy.py, numpy pinned by bench/requirements.txt, in the
 #    venv target/bench-venv) and the PyTorch path (bench/decode_torch.py, torch.topk; pinned by
-#    bench/requirements-torch.txt, in target/torch-venv, ~4.5 GB the first time) on those same
+#    bench/requirements-torch.txt, in target/torch-venv, ~6.5 GB the first time) on those same
 #    logits, pinned to the same core with one BLAS/OpenMP/torch thread;
 # 4. runs DECODE_ROUNDS - 1 more rounds of the checked sides alone, alternated: the host
 #    path's action and chunk on every ordering, then torch.topk's on the random and noise
@@ -59,13 +59,9 @@ cargo build --release --quiet -p actionmap-infer --example bench_logits
 cargo bench --quiet -p actionmap-infer --bench decode --no-run
 ${pin[@]+"${pin[@]}"} cargo run --release --quiet -p actionmap-infer --example bench_logits -- "$logits" >&2
 
-python="${PYTHON:-python3.11}"
-if [ ! -x "$venv/bin/python" ]; then
-    echo "== creating $venv" >&2
-    "$python" -m venv "$venv"
-fi
-# A no-op (and offline) once the pinned numpy is there.
-"$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r bench/requirements.txt
+# shellcheck source=python/venv.sh
+source python/venv.sh
+pinned_venv "$venv" bench/requirements.txt >&2
 # shellcheck source=bench/torch_env.sh
 source bench/torch_env.sh
 torch_setup

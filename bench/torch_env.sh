@@ -1,7 +1,7 @@
 # Shared by bench/decode.sh and bench/serve/latency.sh (sourced, not run):
-#   torch_setup   creates the venv TORCH_VENV (default target/torch-venv) if missing and installs
-#                 bench/requirements-torch.txt into it (a no-op, and offline, once installed);
-#                 sets torch_py to its interpreter.
+#   torch_setup   makes the venv TORCH_VENV (default target/torch-venv) from
+#                 bench/requirements-torch.txt with python/venv.sh's pinned_venv (a no-op, and
+#                 offline, once installed); sets torch_py to its interpreter.
 # Environment: PYTHON (interpreter for the venv, default python3.11), TORCH_VENV.
 torch_setup() {
     local root target venv
@@ -9,11 +9,8 @@ torch_setup() {
     target="${CARGO_TARGET_DIR:-$root/target}"
     case "$target" in /*) ;; *) target="$root/$target" ;; esac
     venv="${TORCH_VENV:-$target/torch-venv}"
-    if [ ! -x "$venv/bin/python" ]; then
-        echo "== creating $venv (PyTorch from PyPI: the CUDA build, ~4.5 GB, a few minutes)" >&2
-        "${PYTHON:-python3.11}" -m venv "$venv"
-    fi
-    "$venv/bin/python" -m pip install --quiet --disable-pip-version-check \
-        -r "$root/bench/requirements-torch.txt"
+    # shellcheck source=python/venv.sh
+    source "$root/python/venv.sh"
+    pinned_venv "$venv" "$root/bench/requirements-torch.txt" >&2
     torch_py="$venv/bin/python"
 }

@@ -1,4 +1,6 @@
-# Pinned venvs (sourced, not run), shared by .ci/run, bench/train.sh and bench/metaworld/run.sh:
+# Pinned venvs (sourced, not run): the one home of every venv the checks and benchmarks make
+# (.ci/run, bench/train.sh, bench/decode.sh, bench/torch_env.sh, bench/serve/env.sh and
+# bench/metaworld/run.sh).
 #   pinned_venv DIR REQ   creates the venv DIR from the requirements file REQ, cached and rebuilt
 #                    only when REQ changes (a copy of it lives in the venv).
 #   python_venv      the Python package's: target/python-venv from python/requirements.txt
@@ -7,23 +9,24 @@
 # torch from PyPI is the CUDA build, about 8 GB installed: the cold install takes minutes.
 # Environment: PYTHON (interpreter for the venv, default python3.11).
 pinned_venv() {
-    local dir=$1 req=$2
-    if [[ ! -x $dir/bin/python ]] || ! cmp -s "$req" "$dir/requirements.txt"; then
-        rm -rf "$dir"
-        "${PYTHON:-python3.11}" -m venv "$dir"
-        # Each requirements file pins its whole resolved set, so --no-deps installs exactly it.
-        # No cache, and the CUDA build's big wheels (torch, nvidia-*: 4 GB) one pip call each:
-        # otherwise all of them sit on disk twice, in the cache and in pip's temp folder,
-        # beside the 8 GB they unpack to, and a CI disk with 11 GB free runs out.
-        local pin
-        for pin in $(grep -E '^(torch|nvidia-[a-z0-9-]+)==' "$req"); do
-            "$dir/bin/pip" install -q --disable-pip-version-check --no-cache-dir --no-deps "$pin"
-        done
-        "$dir/bin/pip" install -q --disable-pip-version-check --no-cache-dir --no-deps -r "$req"
-        cp "$req" "$dir/requirements.txt"
-    else
+    local dir=$1 req=$2 pin
+    if [[ -x $dir/bin/python ]] && cmp -s "$req" "$dir/requirements.txt"; then
         echo "cached: $dir matches $req"
+        return
     fi
+    # A venv made here (it holds the copy) is rebuilt from scratch when its pins change; any
+    # other one, such as a user's own passed as TORCH_VENV, is installed into, never removed.
+    if [[ -f $dir/requirements.txt ]]; then rm -rf "$dir"; fi
+    if [[ ! -x $dir/bin/python ]]; then "${PYTHON:-python3.11}" -m venv "$dir"; fi
+    # Each requirements file pins its whole resolved set, so --no-deps installs exactly it.
+    # No cache, and the CUDA build's big wheels (torch, nvidia-*: 4 GB) one pip call each:
+    # otherwise all of them sit on disk twice, in the cache and in pip's temp folder, beside
+    # the 8 GB they unpack to, and a CI disk with 11 GB free runs out.
+    for pin in $(grep -E '^(torch|nvidia-[a-z0-9-]+)==' "$req"); do
+        "$dir/bin/pip" install -q --disable-pip-version-check --no-cache-dir --no-deps "$pin"
+    done
+    "$dir/bin/pip" install -q --disable-pip-version-check --no-cache-dir --no-deps -r "$req"
+    cp "$req" "$dir/requirements.txt"
 }
 
 python_venv() {

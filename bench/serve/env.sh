@@ -23,12 +23,9 @@ serve_setup() {
     mkdir -p "$work"
     echo "== building the trainer (release)" >&2
     (cd "$root" && cargo build --release --quiet -p actionmap-cli --bin trainer)
-    if [ ! -x "$py" ]; then
-        echo "== creating $venv" >&2
-        "${PYTHON:-python3.11}" -m venv "$venv"
-    fi
-    # A no-op (and offline) once the pins are installed.
-    "$py" -m pip install --quiet --disable-pip-version-check -r "$root/bench/serve/requirements.txt"
+    # shellcheck source=python/venv.sh
+    source "$root/python/venv.sh"
+    pinned_venv "$venv" "$root/bench/serve/requirements.txt" >&2
 }
 
 # serve_head OUT.amap [--per-slot] [--layout LAYOUT] [trainer fit flags...]
