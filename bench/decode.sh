@@ -9,7 +9,7 @@
 #    read-once floor (the chunk-maxima pass alone);
 # 3. times the numpy path (bench/decode_numpy.py, numpy pinned by bench/requirements.txt, in the
 #    venv target/bench-venv) and the PyTorch path (bench/decode_torch.py, torch.topk; pinned by
-#    bench/requirements-torch.txt, in target/torch-venv, ~6.5 GB the first time) on those same
+#    bench/requirements-torch.txt, in target/torch-venv, ~7 GB the first time) on those same
 #    logits, pinned to the same core with one BLAS/OpenMP/torch thread;
 # 4. runs DECODE_ROUNDS - 1 more rounds of the checked sides alone, alternated: the host
 #    path's action and chunk on every ordering, then torch.topk's on the random and noise

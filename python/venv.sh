@@ -6,7 +6,7 @@
 #   python_venv      the Python package's: target/python-venv from python/requirements.txt
 #                    (pinned: torch, transformers, lerobot, maturin); sets PY_VENV.
 #   python_package   builds and installs ./python into it (maturin, abi3 wheel in target/).
-# torch from PyPI is the CUDA build, about 8 GB installed: the cold install takes minutes.
+# torch from PyPI is the CUDA build, about 8.5 GB installed: the cold install takes minutes.
 # Environment: PYTHON (interpreter for the venv, default python3.11).
 pinned_venv() {
     local dir=$1 req=$2 pin
@@ -21,7 +21,7 @@ pinned_venv() {
     # Each requirements file pins its whole resolved set, so --no-deps installs exactly it.
     # No cache, and the CUDA build's big wheels (torch, nvidia-*: 4 GB) one pip call each:
     # otherwise all of them sit on disk twice, in the cache and in pip's temp folder, beside
-    # the 8 GB they unpack to, and a CI disk with 11 GB free runs out.
+    # the 8.5 GB they unpack to, and a CI disk with 11 GB free runs out.
     for pin in $(grep -E '^(torch|nvidia-[a-z0-9-]+)==' "$req"); do
         "$dir/bin/pip" install -q --disable-pip-version-check --no-cache-dir --no-deps "$pin"
     done

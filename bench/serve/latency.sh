@@ -14,7 +14,7 @@
 # Exits non-zero if a target is missed: the benchmark head's 1-client round trip p50 <= 1.5 ms,
 # and the LIBERO-shaped head >= 2x faster than its PyTorch peer (p50, 1 and 4 clients).
 # About 5 minutes once built and installed (the first run builds in release and installs both
-# venvs, torch's ~6.5 GB among them).
+# venvs, torch's ~7 GB among them).
 # Environment: LATENCY_REQUESTS (per server and client count, default 1000), LATENCY_ROUNDS
 # (default 5), LATENCY_SECONDS (cap per round and server, default 30), TORCH_THREADS (the
 # peer's intra-op threads, default torch's own: one per core), and bench/serve/env.sh's.
