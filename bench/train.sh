@@ -38,9 +38,12 @@ source python/venv.sh
 python_venv >&2
 python_package >&2
 py=$PY_VENV/bin/python
-raw=$(mktemp)
+# Every round's line of every side, in the order they ran, kept for a look after the table.
+raw=target/train/rounds.tsv
+mkdir -p target/train
+: >"$raw"
 spin=
-trap 'rm -f "$raw"; [[ -n $spin ]] && kill "$spin" 2>/dev/null' EXIT
+trap '[[ -n $spin ]] && kill "$spin" 2>/dev/null' EXIT
 # Side 0 is the trainer, 1 and 2 PyTorch f32 and bf16, 3 PyTorch f32 on one thread (a reference,
 # not a target), 4 the trainer's bf16, 5 the cores' peak rates; each prints name, params,
 # s / step (the peak: GFLOP/s), ...
@@ -78,4 +81,8 @@ done
 echo
 echo "Training step at the published shape, medians over $rounds rounds:"
 echo
-"$py" python/bench/train_report.py "$raw"
+rc=0
+"$py" python/bench/train_report.py "$raw" || rc=$?
+echo
+echo "Each round's lines, in the order they ran: $raw"
+exit "$rc"
