@@ -160,7 +160,9 @@ def main():
         sys.exit(1)
     print("All targets met: " + ", ".join(
         [f"{s.split('=')[0]} 1-client p50 <= {s.split('=')[1]} ms" for s in a.check_p50]
-        + [f"{s.split('=')[0]} >= {s.split('=')[1]}x" for s in a.check_ratio]) + ".")
+        # A ratio checked at 0 is reported only (its table row), not a target.
+        + [f"{s.split('=')[0]} >= {s.split('=')[1]}x" for s in a.check_ratio
+           if float(s.split('=')[1]) > 0]) + ".")
 
 
 if __name__ == "__main__":
