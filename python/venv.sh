@@ -9,15 +9,19 @@
 # torch from PyPI is the CUDA build, about 8.5 GB installed: the cold install takes minutes.
 # Environment: PYTHON (interpreter for the venv, default python3.11).
 pinned_venv() {
-    local dir=$1 req=$2 pin
+    local dir=$1 req=$2 pin made=
     if [[ -x $dir/bin/python ]] && cmp -s "$req" "$dir/requirements.txt"; then
         echo "cached: $dir matches $req"
         return
     fi
     # A venv made here (it holds the copy) is rebuilt from scratch when its pins change; any
-    # other one, such as a user's own passed as TORCH_VENV, is installed into, never removed.
+    # other one, such as a user's own passed as TORCH_VENV, is installed into on every call
+    # (offline once the pins are there) and never removed.
     if [[ -f $dir/requirements.txt ]]; then rm -rf "$dir"; fi
-    if [[ ! -x $dir/bin/python ]]; then "${PYTHON:-python3.11}" -m venv "$dir"; fi
+    if [[ ! -x $dir/bin/python ]]; then
+        "${PYTHON:-python3.11}" -m venv "$dir"
+        made=1
+    fi
     # Each requirements file pins its whole resolved set, so --no-deps installs exactly it.
     # No cache, and the CUDA build's big wheels (torch, nvidia-*: 4 GB) one pip call each:
     # otherwise all of them sit on disk twice, in the cache and in pip's temp folder, beside
@@ -26,7 +30,7 @@ pinned_venv() {
         "$dir/bin/pip" install -q --disable-pip-version-check --no-cache-dir --no-deps "$pin"
     done
     "$dir/bin/pip" install -q --disable-pip-version-check --no-cache-dir --no-deps -r "$req"
-    cp "$req" "$dir/requirements.txt"
+    if [[ -n $made ]]; then cp "$req" "$dir/requirements.txt"; fi
 }
 
 python_venv() {
