@@ -2,7 +2,8 @@
 # (.ci/run, bench/train.sh, bench/decode.sh, bench/torch_env.sh, bench/serve/env.sh and
 # bench/metaworld/run.sh).
 #   pinned_venv DIR REQ   creates the venv DIR from the requirements file REQ, cached and rebuilt
-#                    only when REQ changes (a copy of it lives in the venv).
+#                    only when REQ changes (a copy of it lives in a venv it made; a venv it did
+#                    not make is installed into, never removed).
 #   python_venv      the Python package's: target/python-venv from python/requirements.txt
 #                    (pinned: torch, transformers, lerobot, maturin); sets PY_VENV.
 #   python_package   builds and installs ./python into it (maturin, abi3 wheel in target/).

@@ -134,13 +134,16 @@ def main():
             p50[(name, c)] = rt50
             print(f"| {name} | {c} | {len(rt)} | {rt50:.3f} | {rt99:.3f} | {in50:.3f} "
                   f"| {in99:.3f} | {to50:.3f} | {to99:.3f} |", flush=True)
-    missed = []
+    missed, ratios, p50s = [], [], []
     if a.check_ratio:
         print("\n| head | clients | round trip p50, this project | PyTorch peer | peer / this |")
         print("|---|---:|---:|---:|---:|")
     for spec in a.check_ratio:
         pair, x = spec.split("=")
         ours, peer = pair.split("/")
+        # A ratio checked at 0 is reported only (its table rows), not a target.
+        if float(x) > 0:
+            ratios.append(f"{pair} >= {x}x")
         for c in clients:
             ratio = p50[(peer, c)] / p50[(ours, c)]
             print(f"| {ours} | {c} | {p50[(ours, c)]:.3f} | {p50[(peer, c)]:.3f} "
@@ -149,6 +152,7 @@ def main():
                 missed.append(f"{ours} with {c} clients: {ratio:.2f}x {peer} (< {x}x)")
     for spec in a.check_p50:
         name, ms = spec.split("=")
+        p50s.append(f"{name} 1-client p50 <= {ms} ms")
         c = clients[0]
         if p50[(name, c)] > float(ms):
             missed.append(f"{name} with {c} client: round trip p50 {p50[(name, c)]:.3f} ms "
@@ -158,11 +162,7 @@ def main():
         print(f"TARGET MISSED: {m}")
     if missed:
         sys.exit(1)
-    print("All targets met: " + ", ".join(
-        [f"{s.split('=')[0]} 1-client p50 <= {s.split('=')[1]} ms" for s in a.check_p50]
-        # A ratio checked at 0 is reported only (its table row), not a target.
-        + [f"{s.split('=')[0]} >= {s.split('=')[1]}x" for s in a.check_ratio
-           if float(s.split('=')[1]) > 0]) + ".")
+    print("All targets met: " + ", ".join(p50s + ratios) + ".")
 
 
 if __name__ == "__main__":

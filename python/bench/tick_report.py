@@ -17,11 +17,11 @@ def load(folder: Path, side: str, rounds: int) -> list[dict]:
     return [json.loads((folder / f"{side}.{r}.json").read_text()) for r in range(1, rounds + 1)]
 
 
-def name(side: str, runs: list[dict]) -> str:
-    """The side's label, its budget read from its reports."""
-    if side == "units":
-        return "the unit-count pace alone (`--tick-budget-us 0`)"
+def name(runs: list[dict]) -> str:
+    """The side's label, from the budget its reports say it ran with (none: the count alone)."""
     us = runs[0]["run"]["tick_budget_us"]
+    if us is None:
+        return "the unit-count pace alone (`--tick-budget-us 0`)"
     return f"default: no unit started after {us} us (`--tick-budget-us {us}`)"
 
 
@@ -55,7 +55,7 @@ def main() -> int:
     )
     print("|---|---|---:|---:|---:|---|---:|---:|---:|---:|---:|")
     for side in SIDES:
-        print(row(name(side, runs[side]), runs[side]))
+        print(row(name(runs[side]), runs[side]))
     ratios = [
         b["tick_us"]["p99"] / u["tick_us"]["p99"] for b, u in zip(runs["budget"], runs["units"])
     ]

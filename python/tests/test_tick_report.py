@@ -10,9 +10,9 @@ from pathlib import Path
 REPORT = Path(__file__).resolve().parents[1] / "bench" / "tick_report.py"
 
 
-def report(p99: float, superseded: int = 0, allocations: int = 0) -> dict:
+def report(p99: float, superseded: int = 0, allocations: int = 0, budget_us=12) -> dict:
     return {
-        "run": {"tick_budget_us": 12},
+        "run": {"tick_budget_us": budget_us},
         "tick_us": {"p50": 5.0, "p99": p99, "max": 40.0},
         "deadline_misses": 0,
         "controller": {"superseded": superseded, "late_decodes": 2, "time_cuts": 900},
@@ -24,7 +24,7 @@ def report(p99: float, superseded: int = 0, allocations: int = 0) -> dict:
 def verdict(tmp_path: Path, budget: list[dict]) -> subprocess.CompletedProcess:
     for r, run in enumerate(budget, 1):
         (tmp_path / f"budget.{r}.json").write_text(json.dumps(run))
-        (tmp_path / f"units.{r}.json").write_text(json.dumps(report(30.0)))
+        (tmp_path / f"units.{r}.json").write_text(json.dumps(report(30.0, budget_us=None)))
     return subprocess.run([sys.executable, str(REPORT), str(tmp_path), str(len(budget))],
                           capture_output=True, text=True)
 
