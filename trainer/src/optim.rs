@@ -147,16 +147,29 @@ impl Step {
         }
     }
 
-    /// [`Step::apply`] in 16-lane vectors where the CPU has AVX-512: the same IEEE operations
-    /// in the same order, so the same bits. Its three divisions and a square root an element
-    /// made the update compute-bound at 4 lanes: over the published head's translation weight
-    /// with its moments in cache, 27 ms a step against 8 ms at 16 lanes.
+    /// [`Step::apply`] in 16-lane vectors where the CPU has AVX-512, 8-lane ones where it has
+    /// AVX2: the same IEEE operations in the same order, so the same bits. Its three divisions
+    /// and a square root an element made the update compute-bound at 4 lanes: over the
+    /// published head's translation weight with its moments in cache, 27 ms a step against
+    /// 8 ms at 16 lanes.
     fn apply_fast(self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU has AVX-512F (just checked).
-            return unsafe { self.apply_avx512(p, g, m, v) };
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU has AVX-512F (just checked).
+                return unsafe { self.apply_avx512(p, g, m, v) };
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU has AVX2 (just checked).
+                return unsafe { self.apply_avx2(p, g, m, v) };
+            }
         }
+        self.apply(p, g, m, v);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn apply_avx2(self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
         self.apply(p, g, m, v);
     }
 
