@@ -3,12 +3,13 @@ name, parameters, seconds per step, then (trainer) GFLOP/s, GEMM rate, % of GEMM
 budget or (PyTorch) peak RSS; and the cores' register-only peak rates (`peak f32`,
 `peak bf16`: name, `-`, GFLOP/s), each side's step shown as a share of the peak of its
 precision measured in the same rounds (the step's FLOPs from the trainer's GFLOP/s). Medians
-over rounds; each PyTorch side's ratios against the
-trainer's row of the same precision (`trainer fit --precision bf16` against autocast, f32
-otherwise; the f32 row where the bf16 one is absent). Exits 1 if a target of issue #11 is
-missed: the trainer's step at least 2x PyTorch f32's and 1.7x PyTorch bf16 autocast's on the
-quiet machine, 1.5x PyTorch f32's with one core busy, and its peak RSS at most 0.5x each
-PyTorch side's.
+over rounds; each PyTorch side's ratios against the trainer's row of the same precision
+(`trainer fit --precision bf16` against autocast, f32 otherwise; the f32 row where the bf16
+one is absent), and beside each speed-up target the step it allows as a share of that peak
+(above 100 %: out of the cores' reach). Exits 1 if a target of issue #11 is missed: the
+trainer's step at least 2x PyTorch f32's and 1.7x PyTorch bf16 autocast's on the quiet
+machine, 1.5x PyTorch f32's with one core busy, and its peak RSS at most 0.5x each PyTorch
+side's.
 
     python python/bench/train_report.py RAW
 """
@@ -76,7 +77,11 @@ def main() -> None:
             name = f"{name}, {SIDES[peer]}"
             want = SPEED_UP.get((load, k))
             if want is not None:
-                line = f"{load}, against {name}: {step / mine[0]:.2f}x (target >= {want:g}x)"
+                # What the target asks of the cores: the step it allows as a share of the peak.
+                need = (f", {step / want:.2f} s a step: "
+                        f"{100 * gflop * want / step / of:.0f} % of the peak") if of else ""
+                line = (f"{load}, against {name}: {step / mine[0]:.2f}x "
+                        f"(target >= {want:g}x{need})")
                 (met if step / mine[0] >= want else missed).append(line)
             if k == REFERENCE:
                 continue
