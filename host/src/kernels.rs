@@ -3,14 +3,15 @@
 //! [`Dispatch::detect`] picks AVX-512, AVX2 or the core's portable kernels. The chunk maxima are
 //! written with `std::arch` intrinsics (four independent `max` and four `add` chains, full-width
 //! vectors: the portable code runs on 128-bit vectors, and LLVM, left to widen it, merges the
-//! chains into one and waits on its latency; the AVX-512 pass also prefetches 4 KiB ahead), and
-//! so are the screen of a chunk's blocks against the selection's bar (one compare per block of
-//! 16) and, with AVX-512, the ranking of the chunk maxima (the candidates compressed out 16 at a
-//! time, then ranked by the core's insertion). The confidence's sums are the core's own
-//! [`actionmap_core::kernels::exp_sums`] compiled for the wider vectors, so they are the same
-//! operations in the same lane order. Either way the results equal the portable kernels', bit
-//! for bit (`host/tests/kernels.rs`). The policy server and `trainer` use them through
-//! `actionmap-infer`; the controller's host simulator passes them to the controller.
+//! chains into one and waits on its latency; both passes also prefetch 4 KiB ahead), and so
+//! are the screen of a chunk's blocks against the selection's bar (one compare per block of 16)
+//! and the ranking of the chunk maxima (the candidates picked out by vector compares, with
+//! AVX-512 compressed out 16 at a time, then ranked by the core's insertion). The confidence's
+//! sums are the core's own [`actionmap_core::kernels::exp_sums`] compiled for the wider
+//! vectors, so they are the same operations in the same lane order. Either way the results
+//! equal the portable kernels', bit for bit (`host/tests/kernels.rs`). The policy server and
+//! `trainer` use them through `actionmap-infer`; the controller's host simulator passes them
+//! to the controller.
 
 use actionmap_core::kernels::{Kernels, Portable};
 use actionmap_core::math::Lanes;
@@ -130,6 +131,9 @@ impl Kernels for Dispatch {
             #[cfg(target_arch = "x86_64")]
             // SAFETY: `checked` keeps AVX-512 only where the CPU has it.
             Dispatch::Avx512 => unsafe { x86::rank_top_avx512(cm, order, kk) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above, for AVX2.
+            Dispatch::Avx2 => unsafe { x86::rank_top_avx2(cm, order, kk) },
             _ => Portable.rank_top(cm, order, kk),
         }
     }
@@ -198,7 +202,7 @@ mod x86 {
     use actionmap_core::topk::{lane_floor, Cand, Ranked};
     use actionmap_core::{loss, Result};
 
-    /// How far ahead (floats) the AVX-512 maxima pass asks for the logits it reads next: 4 KiB.
+    /// How far ahead (floats) the maxima passes ask for the logits they read next: 4 KiB.
     /// An 8-slot chunk (2.2 MB) streams from L3, and the hardware prefetcher alone left the pass
     /// 5-10 % slower (1 KiB and 8 KiB measured about alike; prefetching the next slot's logits
     /// in a burst after a pass made the chunk slower).
@@ -272,6 +276,10 @@ mod x86 {
             let quads = c.chunks_exact(32);
             let rest = quads.remainder();
             for q in quads {
+                // A hint, never a load: no address it names needs to be valid.
+                for j in 0..2 {
+                    _mm_prefetch::<_MM_HINT_T0>(q.as_ptr().wrapping_add(PF + 16 * j) as *const i8);
+                }
                 for (j, (m, s)) in mx.iter_mut().zip(sums.iter_mut()).enumerate() {
                     // SAFETY: `q` holds 32 floats, so 8 from 8 * j are in bounds.
                     let x = unsafe { _mm256_loadu_ps(q.as_ptr().add(8 * j)) };
@@ -307,7 +315,7 @@ mod x86 {
         finite && (ok == 0xff || z.iter().all(|x| x.is_finite()))
     }
 
-    /// Most candidates [`rank_top_avx512`] collects before it leaves the ranking to the
+    /// Most candidates [`rank_top_avx512`] (and [`rank_top_avx2`]) collects before it leaves the ranking to the
     /// portable pass (many maxima tied or close to the k-th).
     const RANK_CANDIDATES: usize = 64;
 
@@ -367,6 +375,49 @@ mod x86 {
         let mut ranked = Ranked::new(kk, floor);
         for (&value, &index) in values.iter().zip(&indices).take(n) {
             ranked.offer(Cand { value, index });
+        }
+        ranked.write(order);
+    }
+
+    /// [`rank_top_avx512`] on 256-bit vectors. AVX2 has no compress: each block of 8's
+    /// compare mask names its candidates, lowest lane first, and they go straight to the
+    /// insertion, in the same index order; the same cap on their count.
+    #[target_feature(enable = "avx2")]
+    pub(super) fn rank_top_avx2(cm: &[f32], order: &mut [u16], kk: usize) {
+        if kk > 16 {
+            return Portable.rank_top(cm, order, kk);
+        }
+        let floor = lane_floor(cm, kk);
+        let bar = _mm256_set1_ps(floor);
+        let mut ranked = Ranked::new(kk, floor);
+        let mut n = 0usize;
+        for (b, block) in cm.chunks(8).enumerate() {
+            let mut hits = match block.first_chunk::<8>() {
+                Some(v) => {
+                    // SAFETY: `v` holds 8 floats.
+                    let x = unsafe { _mm256_loadu_ps(v.as_ptr()) };
+                    _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(x, bar)) as u32
+                }
+                None => block
+                    .iter()
+                    .enumerate()
+                    .fold(0, |m, (l, &x)| m | (u32::from(x >= floor) << l)),
+            };
+            n += hits.count_ones() as usize;
+            if n > RANK_CANDIDATES {
+                return Portable.rank_top(cm, order, kk);
+            }
+            while hits != 0 {
+                let l = hits.trailing_zeros() as usize;
+                hits &= hits - 1;
+                if let Some(&value) = block.get(l) {
+                    let index = (8 * b + l) as u32;
+                    ranked.offer(Cand { value, index });
+                }
+            }
+        }
+        if n < kk {
+            return Portable.rank_top(cm, order, kk);
         }
         ranked.write(order);
     }
