@@ -7,9 +7,9 @@
 //! that bound can. The chunks are ranked in one screened pass over their maxima, started from a
 //! bound on the k-th of them (a selection for k > 32; a host's kernels may rank with wider
 //! vectors, [`Kernels::rank_top`], in the same order), then visited best first, into a k-element
-//! min-heap: a chunk is skipped as soon as its maximum cannot beat the heap's worst entry; within
-//! a chunk, while the heap fills, the block of 16 holding its maximum goes first, and every block
-//! that cannot beat the heap's bar costs one vector comparison (on the host, one kernel pass
+//! min-heap: a chunk is skipped as soon as its maximum cannot beat the heap's worst entry; in the
+//! first chunk visited, the block of 16 holding its maximum goes first, and every block that
+//! cannot beat the heap's bar costs one vector comparison (on the host, one kernel pass
 //! finds them for the whole chunk: [`Kernels::blocks_reaching`]). The cost is one vectorized
 //! pass plus `O(M k + k log k + k * chunk * log k)` for `M` chunks, whatever the ordering:
 //! ascending, descending and all-equal inputs cost about what random ones do (the decode
@@ -361,17 +361,19 @@ impl<const K: usize, const M: usize> TopK<K, M> {
     }
 
     /// [`TopK::visit`] block by block, each screened against the bar as it stands, most for one
-    /// vector comparison: while the heap fills, the block holding the chunk's maximum `max`
+    /// vector comparison: into an empty heap, the block holding the chunk's maximum `max`
     /// first (the heap then fills with the chunk's best logits whatever their order, and the
-    /// other blocks mostly fail the screen); once it is full, few logits of a chunk beat its
-    /// worst entry, and the blocks go in order.
+    /// other blocks mostly fail the screen); after that the blocks go in order. Once the heap
+    /// is full few logits of a chunk beat its worst entry, and while it fills a later chunk
+    /// mostly holds only its maximum above the floor, so seeking that block first would cost a
+    /// second screen of the chunk for nothing (4-9 % of a decode of noisy logits).
     fn visit_blocks(&mut self, logits: &[f32], start: usize, max: f32, k: usize, floor: f32) {
         // Whole blocks, so that each screen is a fixed run of vector compares; only the last
         // chunk of a grid whose size is not a multiple of 16 has a shorter tail, block `whole`.
         let blocks = logits.chunks_exact(BLOCK);
         let (tail, whole) = (blocks.remainder(), blocks.len());
         let tail_base = start + whole * BLOCK;
-        let first = (self.len < k).then(|| {
+        let first = (self.len == 0).then(|| {
             let f = blocks.clone().position(|b| holds(b, max));
             f.unwrap_or(whole)
         });
@@ -402,7 +404,7 @@ impl<const K: usize, const M: usize> TopK<K, M> {
         kernels: &impl Kernels,
     ) {
         let sections = logits.chunks(SECTION);
-        let first = if self.len < k {
+        let first = if self.len == 0 {
             sections.clone().enumerate().find_map(|(s, section)| {
                 let hits = kernels.blocks_reaching(section, max);
                 (hits != 0).then(|| s * SCREEN_BLOCKS + hits.trailing_zeros() as usize)
