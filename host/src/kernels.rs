@@ -315,8 +315,8 @@ mod x86 {
         finite && (ok == 0xff || z.iter().all(|x| x.is_finite()))
     }
 
-    /// Most candidates [`rank_top_avx512`] (and [`rank_top_avx2`]) collects before it leaves the ranking to the
-    /// portable pass (many maxima tied or close to the k-th).
+    /// Most candidates a vector ranking ([`rank_with`]) collects before it leaves the ranking
+    /// to the portable pass (many maxima tied or close to the k-th).
     const RANK_CANDIDATES: usize = 64;
 
     /// `cm[..]`'s 16 elements from `b` on, `-inf` past its end.
@@ -331,95 +331,103 @@ mod x86 {
         unsafe { _mm512_mask_loadu_ps(_mm512_set1_ps(f32::NEG_INFINITY), mask, rest.as_ptr()) }
     }
 
-    /// [`Kernels::rank_top`]: every maximum at or above the core's lower bound on the `kk`-th
-    /// largest ([`lane_floor`], where the portable ranking starts from) compressed
-    /// out in index order, 16 compares at a time, then ranked by the core's insertion
-    /// ([`Ranked`]); over [`RANK_CANDIDATES`] of them, or `kk > 16`, the portable ranking.
-    #[target_feature(enable = "avx512f")]
-    pub(super) fn rank_top_avx512(cm: &[f32], order: &mut [u16], kk: usize) {
-        if kk > 16 {
-            return Portable.rank_top(cm, order, kk);
-        }
-        let floor = lane_floor(cm, kk);
-        let bar = _mm512_set1_ps(floor);
-        // Room for one more full vector past the cap: each store writes 16 lanes.
-        let mut values = [0.0f32; RANK_CANDIDATES + 16];
-        let mut indices = [0u32; RANK_CANDIDATES + 16];
-        let mut n = 0usize;
-        let mut iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
-        for b in (0..cm.len()).step_by(16) {
-            let x = load_or_min(cm, b);
-            let hits = _mm512_cmp_ps_mask::<_CMP_GE_OQ>(x, bar);
-            // Register compresses and plain stores: the memory form is slow on some CPUs.
-            let v = values.get_mut(n..).and_then(|v| v.first_chunk_mut::<16>());
-            let i = indices.get_mut(n..).and_then(|i| i.first_chunk_mut::<16>());
-            if let (Some(v), Some(i)) = (v, i) {
-                // SAFETY: both hold 16 elements.
-                unsafe {
-                    _mm512_storeu_ps(v.as_mut_ptr(), _mm512_maskz_compress_ps(hits, x));
-                    _mm512_storeu_si512(
-                        i.as_mut_ptr().cast(),
-                        _mm512_maskz_compress_epi32(hits, iota),
-                    );
-                }
+    /// [`Kernels::rank_top`] from the candidates `collect` offers to the core's insertion
+    /// ([`Ranked`]): every maximum at or above the core's lower bound on the `kk`-th largest
+    /// ([`lane_floor`], where the portable ranking starts from), in index order, their count
+    /// returned, or `None` past [`RANK_CANDIDATES`]. The portable ranking where that does not
+    /// apply: `kk > 16`, too many candidates, or fewer than `kk`. Always inlined, so that it
+    /// runs in its caller's vectors.
+    #[inline(always)]
+    fn rank_with(
+        cm: &[f32],
+        order: &mut [u16],
+        kk: usize,
+        collect: impl FnOnce(f32, &mut Ranked) -> Option<usize>,
+    ) {
+        if kk <= 16 {
+            let floor = lane_floor(cm, kk);
+            let mut ranked = Ranked::new(kk, floor);
+            if collect(floor, &mut ranked).is_some_and(|n| n >= kk) {
+                return ranked.write(order);
             }
-            n += hits.count_ones() as usize;
-            if n > RANK_CANDIDATES {
-                return Portable.rank_top(cm, order, kk);
-            }
-            iota = _mm512_add_epi32(iota, _mm512_set1_epi32(16));
         }
-        if n < kk {
-            return Portable.rank_top(cm, order, kk);
-        }
-        let mut ranked = Ranked::new(kk, floor);
-        for (&value, &index) in values.iter().zip(&indices).take(n) {
-            ranked.offer(Cand { value, index });
-        }
-        ranked.write(order);
+        Portable.rank_top(cm, order, kk)
     }
 
-    /// [`rank_top_avx512`] on 256-bit vectors. AVX2 has no compress: each block of 8's
-    /// compare mask names its candidates, lowest lane first, and they go straight to the
-    /// insertion, in the same index order; the same cap on their count.
+    /// [`rank_with`] on 512-bit vectors: the candidates compressed out, 16 compares at a time.
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn rank_top_avx512(cm: &[f32], order: &mut [u16], kk: usize) {
+        rank_with(cm, order, kk, |floor, ranked| {
+            let bar = _mm512_set1_ps(floor);
+            // Room for one more full vector past the cap: each store writes 16 lanes.
+            let mut values = [0.0f32; RANK_CANDIDATES + 16];
+            let mut indices = [0u32; RANK_CANDIDATES + 16];
+            let mut n = 0usize;
+            let mut iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+            for b in (0..cm.len()).step_by(16) {
+                let x = load_or_min(cm, b);
+                let hits = _mm512_cmp_ps_mask::<_CMP_GE_OQ>(x, bar);
+                // Register compresses and plain stores: the memory form is slow on some CPUs.
+                let v = values.get_mut(n..).and_then(|v| v.first_chunk_mut::<16>());
+                let i = indices.get_mut(n..).and_then(|i| i.first_chunk_mut::<16>());
+                if let (Some(v), Some(i)) = (v, i) {
+                    // SAFETY: both hold 16 elements.
+                    unsafe {
+                        _mm512_storeu_ps(v.as_mut_ptr(), _mm512_maskz_compress_ps(hits, x));
+                        _mm512_storeu_si512(
+                            i.as_mut_ptr().cast(),
+                            _mm512_maskz_compress_epi32(hits, iota),
+                        );
+                    }
+                }
+                n += hits.count_ones() as usize;
+                if n > RANK_CANDIDATES {
+                    return None;
+                }
+                iota = _mm512_add_epi32(iota, _mm512_set1_epi32(16));
+            }
+            for (&value, &index) in values.iter().zip(&indices).take(n) {
+                ranked.offer(Cand { value, index });
+            }
+            Some(n)
+        })
+    }
+
+    /// [`rank_with`] on 256-bit vectors. AVX2 has no compress: each block of 8's compare mask
+    /// names its candidates, lowest lane first, and they go straight to the insertion, in the
+    /// same index order.
     #[target_feature(enable = "avx2")]
     pub(super) fn rank_top_avx2(cm: &[f32], order: &mut [u16], kk: usize) {
-        if kk > 16 {
-            return Portable.rank_top(cm, order, kk);
-        }
-        let floor = lane_floor(cm, kk);
-        let bar = _mm256_set1_ps(floor);
-        let mut ranked = Ranked::new(kk, floor);
-        let mut n = 0usize;
-        for (b, block) in cm.chunks(8).enumerate() {
-            let mut hits = match block.first_chunk::<8>() {
-                Some(v) => {
-                    // SAFETY: `v` holds 8 floats.
-                    let x = unsafe { _mm256_loadu_ps(v.as_ptr()) };
-                    _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(x, bar)) as u32
+        rank_with(cm, order, kk, |floor, ranked| {
+            let bar = _mm256_set1_ps(floor);
+            let mut n = 0usize;
+            for (b, block) in cm.chunks(8).enumerate() {
+                let mut hits = match block.first_chunk::<8>() {
+                    Some(v) => {
+                        // SAFETY: `v` holds 8 floats.
+                        let x = unsafe { _mm256_loadu_ps(v.as_ptr()) };
+                        _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(x, bar)) as u32
+                    }
+                    None => block
+                        .iter()
+                        .enumerate()
+                        .fold(0, |m, (l, &x)| m | (u32::from(x >= floor) << l)),
+                };
+                n += hits.count_ones() as usize;
+                if n > RANK_CANDIDATES {
+                    return None;
                 }
-                None => block
-                    .iter()
-                    .enumerate()
-                    .fold(0, |m, (l, &x)| m | (u32::from(x >= floor) << l)),
-            };
-            n += hits.count_ones() as usize;
-            if n > RANK_CANDIDATES {
-                return Portable.rank_top(cm, order, kk);
-            }
-            while hits != 0 {
-                let l = hits.trailing_zeros() as usize;
-                hits &= hits - 1;
-                if let Some(&value) = block.get(l) {
-                    let index = (8 * b + l) as u32;
-                    ranked.offer(Cand { value, index });
+                while hits != 0 {
+                    let l = hits.trailing_zeros() as usize;
+                    hits &= hits - 1;
+                    if let Some(&value) = block.get(l) {
+                        let index = (8 * b + l) as u32;
+                        ranked.offer(Cand { value, index });
+                    }
                 }
             }
-        }
-        if n < kk {
-            return Portable.rank_top(cm, order, kk);
-        }
-        ranked.write(order);
+            Some(n)
+        })
     }
 
     /// The blocks of 16 holding an element `>= bar`: one compare per block on 512-bit vectors.
